@@ -1,0 +1,121 @@
+"""One control step, plant-agnostic: measure → filter → adapt → ECTS.
+
+Implements docs/ALGORITHM.md §2. The controller sees only a `Measurement`
+and its own `CtrlState`; it never sees the ground truth.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxident import adaptive, ects, kalman
+from jaxident.geometry import unit
+from jaxident.scenarios import Scenario
+from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
+
+Array = jax.Array
+
+
+def init(meas: Measurement, prior: EstimatorInit) -> CtrlState:
+    """Initial controller state: p̂_c = p_e2 and P = I₃ (Sec. V)."""
+    dtype = meas.p2.dtype
+    z = jnp.zeros(3, dtype)
+    return CtrlState(
+        p_hat=meas.p2,
+        P=jnp.eye(3, dtype=dtype),
+        t_hat_e2=prior.t_hat_e2.astype(dtype),
+        k_hat_e2=prior.k_hat_e2.astype(dtype),
+        int_f_e2=z,
+        int_tau_e2=z,
+        time=jnp.zeros((), dtype),
+    )
+
+
+def sensor_positions(meas: Measurement) -> Array:
+    """Positions of the arms that carry the sensors, row 0 the surface arm."""
+    return jnp.stack([meas.p2, meas.p1])[: meas.f.shape[0]]
+
+
+def step(
+    gains: Gains, state: CtrlState, meas: Measurement, scenario: Scenario, dt: float
+) -> tuple[CtrlState, Array]:
+    """Advance the estimators by dt and return the joint-velocity command.
+
+    Args:
+      gains: tunable gains.
+      state: estimator and PI state.
+      meas: what the robot measures now.
+      scenario: static flags (translate / rotate) and reference amplitudes.
+      dt: control period [s].
+
+    Returns:
+      The new state and q̇, shape (n,).
+    """
+    # Joint location, eqs. (12)-(13).
+    p_hat, P = kalman.filter_step(
+        state.p_hat,
+        state.P,
+        meas.p1,
+        meas.v1,
+        meas.f,
+        meas.tau,
+        sensor_positions(meas),
+        gains.Q,
+        gains.R,
+        dt,
+    )
+
+    # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V).
+    phase = jnp.sin(2.0 * jnp.pi * scenario.freq_hz * state.time)
+    v_d = scenario.v_amp * phase
+    w_d = scenario.w_amp * phase
+
+    # Surface-sensor wrench in {h_e2}; the torque explained by (9) at the
+    # current joint estimate is removed (docs/ALGORITHM.md §2.4).
+    R2T = meas.R2.T
+    f_e2 = R2T @ meas.f[0]
+    tau_e2 = R2T @ meas.tau[0]
+    t_hat, k_hat = state.t_hat_e2, state.k_hat_e2
+    n_hat = unit(jnp.cross(t_hat, k_hat))
+    f_err = f_e2 - gains.f_d * n_hat
+    r2_hat_e2 = R2T @ (p_hat - meas.p2)
+    tau_err = tau_e2 - jnp.cross(r2_hat_e2, f_e2)
+
+    # PI loops and references, eqs. (14), (15), (17).
+    v_f = adaptive.pi_feedback(f_err, state.int_f_e2, gains.alpha_f, gains.beta_f)
+    w_tau = adaptive.pi_feedback(tau_err, state.int_tau_e2, gains.alpha_tau, gains.beta_tau)
+    v_ref = adaptive.reference(t_hat, v_d, v_f)
+    w_ref = adaptive.reference(k_hat, w_d, w_tau)
+
+    # Adaptive laws (16), (18) and the integrators, for what is commanded.
+    zero3 = jnp.zeros(3, f_e2.dtype)
+    if scenario.translate:
+        new_t = adaptive.adapt(t_hat, v_d, v_f, gains.gamma_t, dt)
+        int_f = adaptive.integrate(state.int_f_e2, t_hat, f_err, dt)
+        v_s = meas.R2 @ v_ref
+    else:
+        new_t, int_f, v_s = t_hat, state.int_f_e2, zero3
+    if scenario.rotate:
+        new_k = adaptive.adapt(k_hat, w_d, w_tau, gains.gamma_k, dt)
+        int_tau = adaptive.integrate(state.int_tau_e2, k_hat, tau_err, dt)
+        w_r = meas.R2 @ w_ref
+    else:
+        new_k, int_tau, w_r = k_hat, state.int_tau_e2, zero3
+
+    # ECTS: hold the object (v_a = 0) and realise the relative twist, (10)-(11).
+    v_E = jnp.concatenate([jnp.zeros(6, f_e2.dtype), v_s, w_r])
+    qdot = ects.ects_step(
+        gains.alpha,
+        gains.damping,
+        gains.null_gain,
+        p_hat - meas.p1,
+        p_hat - meas.p2,
+        meas.J,
+        v_E,
+        meas.q,
+        meas.q_lo,
+        meas.q_hi,
+    )
+    new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, state.time + dt)
+    return new_state, qdot

@@ -1,0 +1,70 @@
+"""Extended Cooperative Task Space controller, Sec. IV-A and end of IV-C."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from jaxident.geometry import skew
+
+Array = jax.Array
+
+# Regularisation of the Moore–Penrose projector: negligible next to λ but
+# keeps (J_E J_Eᵀ + ε I)⁻¹ finite and differentiable at singularities.
+NULL_SPACE_EPS = 1e-9
+
+
+def linking_matrix(alpha: Array) -> Array:
+    """L(α) = [[α I₆, (1 − α) I₆], [−I₆, I₆]], eq. (10)."""
+    eye = jnp.eye(6, dtype=jnp.result_type(alpha, jnp.float32))
+    return jnp.block([[alpha * eye, (1.0 - alpha) * eye], [-eye, eye]])
+
+
+def twist_transform(r1: Array, r2: Array) -> Array:
+    """W = diag{W1, W2}, W_i = [[I, −S(r_i)], [0, I]] (12 × 12), eq. (10)."""
+    eye = jnp.eye(3, dtype=r1.dtype)
+    z3 = jnp.zeros((3, 3), r1.dtype)
+    z6 = jnp.zeros((6, 6), r1.dtype)
+    w1 = jnp.block([[eye, -skew(r1)], [z3, eye]])
+    w2 = jnp.block([[eye, -skew(r2)], [z3, eye]])
+    return jnp.block([[w1, z6], [z6, w2]])
+
+
+def ects_jacobian(alpha: Array, r1: Array, r2: Array, J: Array) -> Array:
+    """J_E = L(α) W J, eq. (11). J is diag{J1, J2}, (12, n)."""
+    return linking_matrix(alpha) @ twist_transform(r1, r2) @ J
+
+
+def joint_limit_distance(q: Array, q_lo: Array, q_hi: Array) -> Array:
+    """h(q) = −½ Σ ((q − m)/(q_hi − q_lo))² over joints with finite limits."""
+    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
+    lo = jnp.where(finite, q_lo, -1.0)
+    hi = jnp.where(finite, q_hi, 1.0)
+    x = (q - 0.5 * (lo + hi)) / (hi - lo)
+    return -0.5 * jnp.sum(jnp.where(finite, x * x, 0.0))
+
+
+def dls_step(J_E: Array, v_E: Array, damping: Array, xi: Array) -> Array:
+    """q̇ = J_E^# v_E + (I − J_E^† J_E) ξ with J_E^# = J_Eᵀ(J_E J_Eᵀ + λI)⁻¹.
+
+    Args:
+      J_E: (12, n) ECTS Jacobian.
+      v_E: (12,) commanded ECTS twist [v_a; v_r].
+      damping: λ > 0.
+      xi: (n,) secondary-criterion velocity.
+
+    Returns:
+      (n,) joint velocities.
+    """
+    JJt = J_E @ J_E.T
+    eye = jnp.eye(J_E.shape[0], dtype=J_E.dtype)
+    qd_task = J_E.T @ jnp.linalg.solve(JJt + damping * eye, v_E)
+    null = xi - J_E.T @ jnp.linalg.solve(JJt + NULL_SPACE_EPS * eye, J_E @ xi)
+    return qd_task + null
+
+
+def ects_step(alpha, damping, null_gain, r1, r2, J, v_E, q, q_lo, q_hi) -> Array:
+    """Joint velocities realising v_E on J_E = L(α) W J, ξ = gain ∇h(q)."""
+    J_E = ects_jacobian(alpha, r1, r2, J)
+    xi = null_gain * jax.grad(joint_limit_distance)(q, q_lo, q_hi)
+    return dls_step(J_E, v_E, damping, xi)

@@ -1,0 +1,81 @@
+"""Joint-location estimation by a Kalman–Bucy filter, Sec. IV-B, eqs. (12)–(13).
+
+The paper's names are kept: ``Q`` is the covariance of the *observation*
+noise and ``R`` that of the *process* noise (swapped w.r.t. most textbooks).
+The Riccati flow is integrated by a predict/update splitting (docs/ALGORITHM.md
+§2) that keeps P symmetric positive definite for any step.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import block_diag
+
+from jaxident.geometry import skew
+
+Array = jax.Array
+
+
+def process_model(p1: Array, v1: Array) -> tuple[Array, Array, Array]:
+    """A = S(ω_e1), B = I₃, c = −S(ω_e1) p_e1 of ṗ_c = A p_c + B ṗ_e1 + c, eq. (4)."""
+    A = skew(v1[3:])
+    return A, jnp.eye(3, dtype=p1.dtype), -A @ p1
+
+
+def observation_model(f: Array, tau: Array, p_s: Array) -> tuple[Array, Array]:
+    """y = C p_c from τ = −S(f) r at each sensor, eq. (12).
+
+    Args:
+      f, tau: (S, 3) wrench at each sensor.
+      p_s: (S, 3) positions of the end-effectors carrying the sensors.
+
+    Returns:
+      y: (3S,), C: (3S, 3).
+    """
+    Sf = skew(f)
+    y = tau - jnp.einsum("sij,sj->si", Sf, p_s)
+    return y.reshape(-1), (-Sf).reshape(-1, 3)
+
+
+def riccati_rhs(P: Array, A: Array, C: Array, Q: Array, R: Array) -> Array:
+    """Ṗ = A P + P Aᵀ + R − P Cᵀ Q⁻¹ C P, the Riccati flow of eq. (13)."""
+    return A @ P + P @ A.T + R - P @ C.T @ jnp.linalg.solve(Q, C @ P)
+
+
+def predict(p_hat: Array, P: Array, A: Array, b: Array, R: Array, dt) -> tuple[Array, Array]:
+    """Propagate p̂ by ṗ = A p + b and P by A P + P Aᵀ + R over dt (first order)."""
+    Phi = jnp.eye(3, dtype=P.dtype) + dt * A
+    return p_hat + dt * (A @ p_hat + b), Phi @ P @ Phi.T + dt * R
+
+
+def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
+    """Correct with y = C p over dt: the innovation term K (y − C p̂) of eq. (13).
+
+    The continuous gain K = P Cᵀ Q⁻¹ integrated over dt is the discrete
+    Kalman gain with observation covariance Q/dt; the Joseph form keeps P SPD.
+    """
+    Qd = Q_blk / dt
+    S = C @ P_pred @ C.T + Qd
+    K = jnp.linalg.solve(S, C @ P_pred).T  # P Cᵀ S⁻¹ (S and P symmetric)
+    p_new = p_pred + K @ (y - C @ p_pred)
+    IKC = jnp.eye(3, dtype=P_pred.dtype) - K @ C
+    P_new = IKC @ P_pred @ IKC.T + K @ Qd @ K.T
+    return p_new, 0.5 * (P_new + P_new.T)
+
+
+def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt) -> tuple[Array, Array]:
+    """One control period of the joint-location filter (13).
+
+    Args:
+      p_hat, P: estimate (3,) and covariance (3, 3).
+      p1, v1: rod end-effector position (3,) and twist (6,).
+      f, tau, p_s: (S, 3) sensor wrenches and sensor-arm positions.
+      Q: (3, 3) observation covariance per sensor; R: (3, 3) process covariance.
+      dt: control period.
+    """
+    A, B, c = process_model(p1, v1)
+    p_pred, P_pred = predict(p_hat, P, A, B @ v1[:3] + c, R, dt)
+    y, C = observation_model(f, tau, p_s)
+    Q_blk = block_diag(*([Q] * f.shape[0]))
+    return update(p_pred, P_pred, y, C, Q_blk, dt)

@@ -1,0 +1,25 @@
+"""Identification errors: the only module besides the plants that reads ground truth."""
+
+from __future__ import annotations
+
+import jax
+
+from jaxident.geometry import angle, proj, safe_norm
+from jaxident.types import CtrlState, Measurement, Truth
+
+Array = jax.Array
+
+
+def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array]:
+    """θ_t = ∠(t, t̂), θ_k = ∠(k, k̂), ‖p_c − p̂_c‖ and its part off the axis k (Sec. V-A)."""
+    t_hat = meas.R2 @ state.t_hat_e2
+    k_hat = meas.R2 @ state.k_hat_e2
+    e = truth.p_c - state.p_hat
+    return dict(
+        theta_t=angle(truth.t, t_hat),
+        theta_k=angle(truth.k, k_hat),
+        pc_error=safe_norm(e),
+        pc_error_perp=safe_norm(proj(truth.k) @ e),
+        t_hat=t_hat,
+        k_hat=k_hat,
+    )

@@ -1,0 +1,126 @@
+"""The closed loop of one trial, scanned over time (jit and vmap at the caller)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from jaxident import controller, metrics
+from jaxident.scenarios import Scenario
+from jaxident.types import Gains, Trace, TrialParams
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class Horizon:
+    """Static timing of a rollout.
+
+    Attributes:
+      seconds: simulated time [s].
+      record_hz: rate of the recorded trace (≤ the control rate); one sample
+        is taken at the start of each recording period, so samples sit at
+        t = 0, 1/record_hz, …, seconds − 1/record_hz.
+    """
+
+    seconds: float = 30.0
+    record_hz: float = 100.0
+
+    def layout(self, dt: float) -> tuple[int, int]:
+        """(number of recorded samples, control steps per sample)."""
+        if not self.seconds > 0:
+            raise ValueError(f"horizon must be positive, got {self.seconds} s")
+        if not self.record_hz > 0:
+            raise ValueError(f"record rate must be positive, got {self.record_hz} Hz")
+        per = round(1.0 / (dt * self.record_hz))
+        if per < 1 or not math.isclose(per * dt * self.record_hz, 1.0, rel_tol=1e-6):
+            raise ValueError(
+                f"the control rate {1 / dt:g} Hz must be a whole multiple of the "
+                f"record rate {self.record_hz:g} Hz"
+            )
+        n = round(self.seconds * self.record_hz)
+        if n < 1:
+            raise ValueError("horizon shorter than one recording period")
+        return n, per
+
+
+def rollout(
+    plant: Any,
+    gains: Gains,
+    trial: TrialParams,
+    scenario: Scenario,
+    horizon: Horizon = Horizon(),
+    checkpoint: bool = True,
+) -> Trace:
+    """Run the closed loop measure → controller → plant for one trial.
+
+    Each control step: the plant is measured, the errors of the current
+    estimates are recorded (at the start of each recording period), the
+    controller advances, and the plant executes q̇. Memory for reverse mode
+    grows with the number of recorded samples only: each recording period is
+    a `jax.checkpoint`-ed inner scan.
+
+    Args:
+      plant: an object with ``reset``, ``measure``, ``step``, ``truth``, ``dt``.
+      gains: controller gains.
+      trial: one trial (unbatched; vmap this function for batches).
+      scenario: static scenario configuration.
+      horizon: static timing.
+      checkpoint: rematerialise each recording period in reverse mode.
+
+    Returns:
+      A `Trace` whose leaves have a leading time axis of ``horizon`` samples.
+    """
+    dt = plant.dt
+    n_rec, per = horizon.layout(dt)
+    plant_state = plant.reset(trial)
+    ctrl_state = controller.init(plant.measure(plant_state), trial.init)
+
+    def control_step(carry, _):
+        ps, cs = carry
+        meas = plant.measure(ps)
+        if scenario.oracle_pc:  # diagnostic: hand the true joint location over
+            cs = cs._replace(p_hat=plant.truth(ps).p_c)
+        cs, qdot = controller.step(gains, cs, meas, scenario, dt)
+        ps = plant.step(ps, qdot)
+        peaks = (jnp.max(jnp.linalg.norm(meas.f, axis=-1)), jnp.max(jnp.abs(qdot)))
+        return (ps, cs), peaks
+
+    def record_period(carry, _):
+        ps, cs = carry
+        meas = plant.measure(ps)
+        truth = plant.truth(ps)
+        shown = cs._replace(p_hat=truth.p_c) if scenario.oracle_pc else cs
+        err = metrics.errors(truth, shown, meas)
+        carry, (f_peak, qd_peak) = jax.lax.scan(control_step, carry, None, length=per)
+        sample = Trace(
+            time=cs.time,
+            theta_t=err["theta_t"],
+            theta_k=err["theta_k"],
+            pc_error=err["pc_error"],
+            pc_error_perp=err["pc_error_perp"],
+            t_hat=err["t_hat"],
+            k_hat=err["k_hat"],
+            p_hat=shown.p_hat,
+            f=meas.f,
+            tau=meas.tau,
+            force_peak=jnp.max(f_peak),
+            qdot_peak=jnp.max(qd_peak),
+        )
+        return carry, sample
+
+    body = jax.checkpoint(record_period) if checkpoint else record_period
+    _, trace = jax.lax.scan(body, (plant_state, ctrl_state), None, length=n_rec)
+    return trace
+
+
+def all_finite(trace: Trace) -> Array:
+    """True where every recorded value of a trial is finite (leading axes kept)."""
+    leaves = jax.tree_util.tree_leaves(trace)
+    n_lead = trace.time.ndim
+    flags = [jnp.all(jnp.isfinite(x.reshape(x.shape[:n_lead] + (-1,))), -1) for x in leaves]
+    return jnp.all(jnp.stack(flags), axis=(0, -1)) if n_lead else jnp.all(jnp.stack(flags))

@@ -1,0 +1,165 @@
+"""Randomized trials drawn from a seed: objects, grasps, initial estimates, noise.
+
+Trial ``i`` of seed ``s`` depends only on ``(s, i)``, so a trial is the same
+whichever batch it is drawn in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxident.geometry import rotate_towards, so3_exp, unit
+from jaxident.types import EstimatorInit, ObjectParams, TrialParams
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class TrialRanges:
+    """Where randomized trials are drawn from (static configuration).
+
+    Attributes:
+      p_e2: nominal surface end-effector position [m].
+      R_e2, R_e1: nominal end-effector orientations (3×3, row-major tuples).
+      r1_e1, r2_e2: nominal grasp offsets to the joint in each end-effector
+        frame [m]; each trial scales the length by U(1 − s, 1 + s) with
+        s = ``offset_scale`` and tilts it by up to ``offset_tilt`` rad.
+      pos_spread: half-width of the uniform box around p_e2 [m].
+      rot_spread: maximum angle of the random rotation of each grasp [rad].
+      k_e2: nominal rotation axis in {h_e2}, the normal of the surface the
+        rod slides on; t is drawn uniformly in that surface's plane.
+      k_tilt: k is tilted from its nominal by a uniform angle up to this
+        [rad] in a random direction, so t and k are not orthogonal in
+        general (Remark 2); the angle between them stays ≥ π/2 − k_tilt.
+      bias_f, bias_tau: standard deviations of a constant sensor bias.
+    """
+
+    p_e2: tuple = (0.55, 0.15, 0.85)
+    R_e2: tuple = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
+    R_e1: tuple = ((-1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (0.0, 0.0, 1.0))
+    r1_e1: tuple = (0.2, 0.0, 0.0)
+    r2_e2: tuple = (0.0, -0.15, 0.0)
+    offset_scale: float = 0.3
+    offset_tilt: float = 0.4
+    pos_spread: float = 0.05
+    rot_spread: float = 0.2
+    k_e2: tuple = (0.0, 0.0, 1.0)
+    k_tilt: float = math.pi / 6
+    bias_f: float = 0.0
+    bias_tau: float = 0.0
+
+
+def _random_perpendicular(key, a: Array) -> Array:
+    """A unit vector ⊥ a, uniformly distributed on that circle."""
+    u = unit(jnp.cross(a, jax.random.normal(key, (3,), a.dtype)))
+    return u
+
+
+def _random_rotation(key, max_angle: float, dtype) -> Array:
+    k1, k2 = jax.random.split(key)
+    axis = unit(jax.random.normal(k1, (3,), dtype))
+    ang = max_angle * jax.random.uniform(k2, (), dtype)
+    return so3_exp(axis * ang)
+
+
+def _tilted(key, v: Array, max_tilt: float, scale: float) -> Array:
+    k1, k2, k3 = jax.random.split(key, 3)
+    d = unit(v)
+    ang = max_tilt * jax.random.uniform(k1, (), v.dtype)
+    d = rotate_towards(d, _random_perpendicular(k2, d), ang)
+    length = jnp.linalg.norm(v) * jax.random.uniform(k3, (), v.dtype, 1 - scale, 1 + scale)
+    return d * length
+
+
+def sample_trial(
+    key: Array,
+    ranges: TrialRanges,
+    initial_error: float,
+    estimate_t: bool,
+    estimate_k: bool,
+    dtype=jnp.float32,
+) -> TrialParams:
+    """Draw one trial from its own key (see `sample_trials`)."""
+    ks = jax.random.split(key, 12)
+    as_arr = lambda x: jnp.asarray(np.asarray(x), dtype)
+    # The rod slides on a surface of normal k0 (t in its plane) and turns
+    # about k, k0 tilted by up to k_tilt: then the grasp offset r2, which lies
+    # along the surface, is mostly normal to k. (In rotation alone the joint
+    # location along k is unobservable: every point of the axis moves alike.)
+    k0 = unit(as_arr(ranges.k_e2))
+    t = _random_perpendicular(ks[0], k0)
+    tilt_k = ranges.k_tilt * jax.random.uniform(ks[1], (), dtype)
+    k = rotate_towards(k0, _random_perpendicular(ks[2], k0), tilt_k)
+    k = k * jnp.where(jax.random.bernoulli(ks[3]), 1.0, -1.0).astype(dtype)
+
+    def tilt(kk, axis, on):
+        if not on or initial_error == 0.0:
+            return axis
+        return rotate_towards(
+            axis, _random_perpendicular(kk, axis), jnp.asarray(initial_error, dtype)
+        )
+
+    obj = ObjectParams(
+        r1_e1=_tilted(ks[4], as_arr(ranges.r1_e1), ranges.offset_tilt, ranges.offset_scale),
+        r2_e2=_tilted(ks[5], as_arr(ranges.r2_e2), ranges.offset_tilt, ranges.offset_scale),
+        t_e2=t,
+        k_e2=k,
+    )
+    p_e2 = as_arr(ranges.p_e2) + ranges.pos_spread * jax.random.uniform(ks[6], (3,), dtype, -1, 1)
+    R_e2 = _random_rotation(ks[7], ranges.rot_spread, dtype) @ as_arr(ranges.R_e2)
+    R_e1 = _random_rotation(ks[8], ranges.rot_spread, dtype) @ as_arr(ranges.R_e1)
+    bias = jnp.concatenate(
+        [
+            ranges.bias_f * jax.random.normal(ks[9], (2, 3), dtype),
+            ranges.bias_tau * jax.random.normal(ks[10], (2, 3), dtype),
+        ],
+        -1,
+    )
+    init = EstimatorInit(
+        t_hat_e2=tilt(ks[11], t, estimate_t),
+        k_hat_e2=tilt(jax.random.fold_in(ks[11], 1), k, estimate_k),
+    )
+    return TrialParams(obj, init, p_e2, R_e2, R_e1, bias, jax.random.fold_in(key, 7))
+
+
+def sample_trials(
+    seed: int,
+    n: int,
+    ranges: TrialRanges = TrialRanges(),
+    initial_error: float = 0.15,
+    estimate_t: bool = True,
+    estimate_k: bool = True,
+    start: int = 0,
+    dtype=jnp.float32,
+) -> TrialParams:
+    """A batch of trials ``start … start + n − 1`` of ``seed`` (leading axis n).
+
+    Args:
+      seed: integer seed; trial i uses ``fold_in(PRNGKey(seed), i)``.
+      n: number of trials.
+      ranges: where objects and grasps are drawn from.
+      initial_error: angle [rad] of the initial t̂ and k̂ errors, each tilted
+        in a uniformly random direction; must lie in [0, π/2).
+      estimate_t, estimate_k: a DOF that is not estimated starts exact.
+      start: index of the first trial (for chunked runs).
+      dtype: floating dtype of the result.
+    """
+    if not (0.0 <= initial_error < math.pi / 2):
+        raise ValueError(
+            f"initial_error must be in [0, pi/2) rad (the convergence argument needs an "
+            f"initial angle error below pi/2), got {initial_error}"
+        )
+    if n <= 0:
+        raise ValueError(f"number of trials must be positive, got {n}")
+    if not (0.0 <= ranges.k_tilt < math.pi / 2):
+        raise ValueError("k_tilt must be in [0, pi/2): t and k must not be collinear")
+    base = jax.random.PRNGKey(seed)
+    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + n))
+    return jax.vmap(
+        lambda k: sample_trial(k, ranges, initial_error, estimate_t, estimate_k, dtype)
+    )(keys)
