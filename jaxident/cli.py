@@ -1,0 +1,242 @@
+"""Command line: ``jaxident reproduce``, ``jaxident tune``, ``jaxident bench``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+DEFAULT_SCENARIOS = "translational,rotational,simultaneous"
+
+
+def enable_compilation_cache(path: str | None = None) -> None:
+    """Turn on JAX's persistent compilation cache so a second run does not recompile."""
+    import jax
+
+    path = (
+        path
+        or os.environ.get("JAXIDENT_CACHE_DIR")
+        or str(Path.home() / ".cache" / "jaxident" / "jax")
+    )
+    jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error and exit code 2."""
+
+    def error(self, message):
+        sys.stderr.write(f"{self.prog}: error: {message}\n")
+        raise SystemExit(2)
+
+
+def _positive_int(s: str) -> int:
+    v = int(s)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
+    return v
+
+
+def _positive_float(s: str) -> float:
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {s}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="jaxident", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    r = sub.add_parser(
+        "reproduce",
+        help="run the paper's three experiments and write figures and a summary",
+        description="Run the paper's experiments (Sec. V) on randomized trials and write "
+        "summary.json, summary.md and one PNG per scenario into --out.",
+    )
+    r.add_argument(
+        "--plant",
+        choices=["analytic", "mjx"],
+        default="analytic",
+        help="plant to run on (default: analytic, the paper's kinetostatic model)",
+    )
+    r.add_argument(
+        "--trials",
+        type=_positive_int,
+        default=40,
+        help="randomized trials per scenario (default: 40, as in the paper)",
+    )
+    r.add_argument("--seed", type=int, default=0, help="seed of the randomized trials (default: 0)")
+    r.add_argument(
+        "--scenarios",
+        default=DEFAULT_SCENARIOS,
+        help="comma-separated scenarios (default: %(default)s); 'simultaneous' "
+        "also runs the diagnostic 'simultaneous_true_pc'",
+    )
+    r.add_argument(
+        "--horizon",
+        type=_positive_float,
+        default=30.0,
+        help="simulated seconds per trial (default: 30)",
+    )
+    r.add_argument(
+        "--initial-error",
+        type=float,
+        default=0.15,
+        help="initial angle error of each estimated DOF, rad, < pi/2 (default: 0.15)",
+    )
+    r.add_argument(
+        "--control-hz",
+        type=_positive_float,
+        default=None,
+        help="control rate (default: 1000 on the analytic plant, the plant's own default on mjx)",
+    )
+    r.add_argument(
+        "--sensors",
+        type=int,
+        choices=[1, 2],
+        default=1,
+        help="force/torque sensors: 1 (surface arm, as in the paper) or 2",
+    )
+    r.add_argument(
+        "--gains",
+        type=Path,
+        default=None,
+        help="JSON file of gains (e.g. DIR/tuned.json from 'jaxident tune')",
+    )
+    r.add_argument(
+        "--out", type=Path, default=Path("results"), help="output directory (default: results)"
+    )
+    return p
+
+
+def _scenario_list(text: str):
+    from jaxident.scenarios import get_scenario
+
+    names = [s.strip() for s in text.split(",") if s.strip()]
+    if not names:
+        raise ValueError("--scenarios is empty")
+    if "simultaneous" in names and "simultaneous_true_pc" not in names:
+        names.append("simultaneous_true_pc")
+    return [get_scenario(n) for n in names]
+
+
+def make_plant(name: str, control_hz: float | None, sensors: int):
+    """The plant and the trial ranges it is comfortable with."""
+    from jaxident.trials import TrialRanges
+
+    if name == "analytic":
+        from jaxident.plants.analytic import AnalyticPlant
+
+        dt = 1.0 / (control_hz or 1000.0)
+        return AnalyticPlant(dt=dt, n_sensors=sensors), TrialRanges()
+    from jaxident.plants import mjx as mjx_plant
+
+    return mjx_plant.default_plant(control_hz=control_hz, n_sensors=sensors)
+
+
+def load_gains(path: Path | None):
+    """Paper gains, overridden by the ``gains`` (or top-level) entries of a JSON file."""
+    import jax.numpy as jnp
+
+    from jaxident.types import paper_gains
+
+    g = paper_gains()
+    if path is None:
+        return g
+    data = json.loads(Path(path).read_text())
+    values = data.get("tuned", data.get("gains", data))
+    unknown = sorted(set(values) - set(g._fields))
+    if unknown:
+        raise ValueError(f"{path}: unknown gains {unknown}; valid: {', '.join(g._fields)}")
+    return g._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+
+
+def reproduce(args) -> int:
+    import numpy as np
+
+    from jaxident import report, runner, validation
+    from jaxident.rollout import Horizon
+    from jaxident.trials import sample_trials
+
+    enable_compilation_cache()
+    scenarios = _scenario_list(args.scenarios)
+    plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
+    gains = load_gains(args.gains)
+    validation.check_gains(gains)
+    horizon = Horizon(seconds=args.horizon)
+    validation.check_rates(plant.dt, horizon.seconds, horizon.record_hz)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    header = {
+        "plant": args.plant,
+        "trials": args.trials,
+        "seed": args.seed,
+        "horizon_s": float(args.horizon),
+        "control_hz": float(round(1.0 / plant.dt, 6)),
+    }
+    summaries, extra = {}, {}
+    t_all = time.perf_counter()
+    for i, sc in enumerate(scenarios, 1):
+        print(
+            f"[{i}/{len(scenarios)}] {sc.name}: {args.trials} trials × {args.horizon:g} s "
+            f"on the {args.plant} plant ...",
+            end="",
+            flush=True,
+        )
+        trials = sample_trials(
+            args.seed,
+            args.trials,
+            ranges,
+            args.initial_error,
+            estimate_t=sc.translate,
+            estimate_k=sc.rotate,
+        )
+        validation.check_trials(trials)
+        trace, finite, wall = runner.run(plant, gains, trials, sc, horizon)
+        s = report.scenario_summary(sc, trace, finite, wall)
+        summaries[sc.name] = s
+        at = report.report_index(trace)
+        bad = validation.nonfinite_trials(finite)
+        extra[sc.name] = {
+            "pc_error_perp": float(np.mean(trace.pc_error_perp[finite, at]))
+            if finite.any()
+            else None,
+            "nonfinite_trials": bad,
+        }
+        report.plot_scenario(out / f"{sc.name}.png", sc, trace, finite)
+        parts = [f" {wall:.1f} s"]
+        for key in ("theta_t", "theta_k", "pc_error"):
+            if s[key] is not None:
+                parts.append(f"{key}@25s={s[key]['at_25s']['mean']:.4f}")
+        print("  ".join(parts))
+        if bad:
+            print(f"    WARNING: {len(bad)} trial(s) went non-finite: {bad}", file=sys.stderr)
+        # Keep what is done so far even if a later scenario fails.
+        report.write_summary_json(out / "summary.json", header, summaries)
+    (out / "summary.md").write_text(report.summary_markdown(header, summaries, extra))
+    print(
+        f"done in {time.perf_counter() - t_all:.1f} s; wrote {out}/summary.json, "
+        f"{out}/summary.md and {len(scenarios)} figures"
+    )
+    return 0 if all(s["all_finite"] for s in summaries.values()) else 1
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "reproduce":
+            return reproduce(args)
+    except ValueError as e:
+        sys.stderr.write(f"jaxident {args.command}: error: {e}\n")
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
