@@ -48,6 +48,16 @@ def compiled_batch(plant: Any, scenario: Scenario, horizon: Horizon) -> Callable
     return _COMPILED[key]
 
 
+# Trials per device in one call. A trial's result is bit-identical whichever
+# batch it is requested in as long as this stays the same: XLA may round
+# differently for another batch shape (float32 rounding, ~1e-6 relative).
+DEFAULT_CHUNK = 40
+
+
+def _take(trials: TrialParams, idx: np.ndarray) -> TrialParams:
+    return jax.tree_util.tree_map(lambda x: x[idx], trials)
+
+
 def run(
     plant: Any,
     gains: Gains,
@@ -55,27 +65,131 @@ def run(
     scenario: Scenario,
     horizon: Horizon = Horizon(),
     devices=None,
+    chunk: int = DEFAULT_CHUNK,
 ) -> tuple[Trace, np.ndarray, float]:
     """Run a batch of trials and bring the decimated traces to the host.
 
-    With more than one device the trial axis is sharded over a 1-D mesh (the
-    batch must divide evenly; pad the batch otherwise).
+    The batch is cut into calls of ``chunk`` trials per device (the last one
+    padded by repeating its final trial), so every call has the same shape:
+    one compilation, and a trial's result does not depend on the batch it
+    was requested in. With more than one device each call shards the trial
+    axis over a 1-D mesh.
 
     Returns:
       The trace as NumPy arrays (trials × samples × …), the per-trial
       ``all_finite`` flags, and the wall time in seconds (compilation included).
     """
+    if chunk <= 0:
+        raise ValueError(f"chunk must be a positive number of trials, got {chunk}")
     fn = compiled_batch(plant, scenario, horizon)
-    devices = jax.devices() if devices is None else devices
+    devices = jax.devices() if devices is None else list(devices)
+    mesh = trial_mesh(devices) if len(devices) > 1 else None
     n = jax.tree_util.tree_leaves(trials)[0].shape[0]
-    if len(devices) > 1:
-        if n % len(devices):
-            raise ValueError(
-                f"{n} trials do not split evenly over {len(devices)} devices; "
-                f"use a multiple of {len(devices)}"
-            )
-        trials = shard_trials(trials, trial_mesh(devices))
+    per_call = chunk * len(devices)
     t0 = time.perf_counter()
-    trace, finite = fn(gains, trials)
-    trace = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(trace))
-    return trace, np.asarray(finite), time.perf_counter() - t0
+    traces, flags = [], []
+    for start in range(0, n, per_call):
+        idx = np.minimum(np.arange(start, start + per_call), n - 1)
+        block = _take(trials, idx)
+        if mesh is not None:
+            block = shard_trials(block, mesh)
+        elif devices:
+            block = jax.device_put(block, devices[0])
+        trace, finite = fn(gains, block)
+        keep = min(per_call, n - start)
+        traces.append(jax.tree_util.tree_map(lambda x, k=keep: np.asarray(x)[:k], trace))
+        flags.append(np.asarray(finite)[:keep])
+    trace = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *traces)
+    return trace, np.concatenate(flags), time.perf_counter() - t0
+
+
+def run_chunked(
+    plant: Any,
+    gains: Gains,
+    scenario: Scenario,
+    horizon: Horizon,
+    out_dir,
+    n_trials: int,
+    chunk: int,
+    sample: Callable[[int, int], TrialParams],
+    devices=None,
+    progress: Callable[[int, int], None] | None = None,
+) -> dict:
+    """Run ``n_trials`` in chunks, streaming each chunk's decimated traces to disk.
+
+    Each finished chunk is written to ``out_dir/chunk_NNNNN.npz`` (written to a
+    temporary name, then renamed, so a killed run never leaves a half chunk)
+    and recorded in ``out_dir/index.json``; a rerun with the same arguments
+    skips the chunks already on disk, so an interrupted run keeps what it
+    finished. Only one chunk's traces are held in memory at a time.
+
+    Args:
+      sample: ``sample(start, n)`` draws trials ``start … start + n − 1``
+        (e.g. ``lambda s, n: sample_trials(seed, n, start=s)``).
+      chunk: trials per chunk and per device call.
+      progress: optional callback ``progress(done_trials, n_trials)``.
+
+    Returns:
+      The index: ``{"n_trials", "chunk", "scenario", "chunks": {start: file}}``.
+    """
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    index_path = out / "index.json"
+    config = {
+        "n_trials": n_trials,
+        "chunk": chunk,
+        "scenario": scenario.name,
+        "horizon_s": horizon.seconds,
+        "record_hz": horizon.record_hz,
+        "dt": plant.dt,
+    }
+    index = {**config, "chunks": {}}
+    if index_path.exists():
+        old = json.loads(index_path.read_text())
+        differ = [k for k in config if old.get(k) != config[k]]
+        if differ:
+            raise ValueError(
+                f"{out} holds a run with different settings ({', '.join(differ)}); "
+                "use another directory or delete it"
+            )
+        index["chunks"] = {k: v for k, v in old["chunks"].items() if (out / v).exists()}
+    done = sum(min(chunk, n_trials - int(s)) for s in index["chunks"])
+    for start in range(0, n_trials, chunk):
+        if str(start) in index["chunks"]:
+            continue
+        n = min(chunk, n_trials - start)
+        trials = sample(start, n)
+        trace, finite, wall = run(plant, gains, trials, scenario, horizon, devices, chunk)
+        arrays = {f: np.asarray(getattr(trace, f))[:n] for f in trace._fields}
+        name = f"chunk_{start:07d}.npz"
+        tmp = out / (name + ".tmp.npz")
+        np.savez(
+            tmp,
+            all_finite=finite[:n],
+            trial_index=np.arange(start, start + n),
+            wall_s=wall,
+            **arrays,
+        )
+        tmp.replace(out / name)
+        index["chunks"][str(start)] = name
+        tmp_index = out / "index.json.tmp"
+        tmp_index.write_text(json.dumps(index, indent=1))
+        tmp_index.replace(index_path)
+        done += n
+        if progress is not None:
+            progress(done, n_trials)
+    return index
+
+
+def load_chunks(out_dir) -> dict[str, np.ndarray]:
+    """Concatenate the chunks of a `run_chunked` directory, in trial order."""
+    import json
+    from pathlib import Path
+
+    out = Path(out_dir)
+    index = json.loads((out / "index.json").read_text())
+    parts = [np.load(out / index["chunks"][s]) for s in sorted(index["chunks"], key=int)]
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0].files if k != "wall_s"}

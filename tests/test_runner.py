@@ -1,0 +1,96 @@
+"""The batched runner: fixed-shape chunks, sharding over devices, streaming to disk."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+import jaxident as ji
+from jaxident import runner
+from jaxident.plants.analytic import AnalyticPlant
+
+_PLANT = AnalyticPlant()
+_SC = ji.get_scenario("simultaneous")
+_H = ji.Horizon(0.5)
+
+
+def _sample(start, n):
+    return ji.sample_trials(3, n, start=start)
+
+
+def test_result_independent_of_requesting_batch():
+    """Trial 5 is bit-identical whether asked for alone, in 7 or in 9 trials."""
+    a, _, _ = runner.run(_PLANT, ji.paper_gains(), _sample(0, 9), _SC, _H, chunk=4)
+    b, _, _ = runner.run(_PLANT, ji.paper_gains(), _sample(5, 1), _SC, _H, chunk=4)
+    c, _, _ = runner.run(_PLANT, ji.paper_gains(), _sample(2, 7), _SC, _H, chunk=4)
+    for field in ("theta_t", "theta_k", "p_hat", "f"):
+        x = getattr(a, field)
+        np.testing.assert_array_equal(x[5], getattr(b, field)[0], err_msg=field)
+        np.testing.assert_array_equal(x[5], getattr(c, field)[3], err_msg=field)
+
+
+def test_chunked_run_streams_and_resumes(tmp_path):
+    calls = []
+
+    def sample(start, n):
+        calls.append(start)
+        return _sample(start, n)
+
+    full, _, _ = runner.run(_PLANT, ji.paper_gains(), _sample(0, 10), _SC, _H, chunk=4)
+    runner.run_chunked(_PLANT, ji.paper_gains(), _SC, _H, tmp_path, 10, 4, sample)
+    assert calls == [0, 4, 8]
+    got = runner.load_chunks(tmp_path)
+    np.testing.assert_array_equal(got["theta_t"], full.theta_t)
+    np.testing.assert_array_equal(got["trial_index"], np.arange(10))
+
+    # A run killed after its first chunk keeps it, and a rerun does only the rest.
+    index = json.loads((tmp_path / "index.json").read_text())
+    for start in ("4", "8"):
+        (tmp_path / index["chunks"].pop(start)).unlink()
+    (tmp_path / "index.json").write_text(json.dumps(index))
+    calls.clear()
+    runner.run_chunked(_PLANT, ji.paper_gains(), _SC, _H, tmp_path, 10, 4, sample)
+    assert calls == [4, 8]
+    np.testing.assert_array_equal(runner.load_chunks(tmp_path)["theta_t"], full.theta_t)
+
+
+def test_chunked_run_refuses_other_settings(tmp_path):
+    runner.run_chunked(_PLANT, ji.paper_gains(), _SC, _H, tmp_path, 4, 4, _sample)
+    with pytest.raises(ValueError, match="different settings.*chunk"):
+        runner.run_chunked(_PLANT, ji.paper_gains(), _SC, _H, tmp_path, 4, 2, _sample)
+
+
+_SHARDED = textwrap.dedent(
+    """
+    import jax, numpy as np, jaxident as ji
+    from jaxident import runner
+    from jaxident.plants.analytic import AnalyticPlant
+    assert len(jax.devices()) == 4, jax.devices()
+    p, g = AnalyticPlant(), ji.paper_gains()
+    sc, h = ji.get_scenario("simultaneous"), ji.Horizon(0.5)
+    tr = ji.sample_trials(3, 10)
+    a, fa, _ = runner.run(p, g, tr, sc, h, chunk=2)
+    b, fb, _ = runner.run(p, g, tr, sc, h, devices=jax.devices()[:1], chunk=2)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert fa.all() and (fa == fb).all()
+    print("OK")
+    """
+)
+
+
+def test_sharded_over_four_host_devices_matches_one_device():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = (
+        "--xla_force_host_platform_device_count=4 "
+        "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+    )
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", _SHARDED], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
