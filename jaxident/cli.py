@@ -110,6 +110,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default: results)"
     )
+    from jaxident import tuning
+
+    tuning.add_parser(sub)
     return p
 
 
@@ -133,9 +136,18 @@ def make_plant(name: str, control_hz: float | None, sensors: int):
 
         dt = 1.0 / (control_hz or 1000.0)
         return AnalyticPlant(dt=dt, n_sensors=sensors), TrialRanges()
-    from jaxident.plants import mjx as mjx_plant
+    from jaxident.plants.mjx import MJXPlant
 
-    return mjx_plant.default_plant(control_hz=control_hz, n_sensors=sensors)
+    kw = {} if control_hz is None else {"dt": 1.0 / control_hz}
+    plant = MJXPlant.create(n_sensors=sensors, **kw)
+    ranges = TrialRanges(
+        p_e2=tuple(map(float, plant.nominal_p_e2)),
+        R_e2=tuple(map(tuple, plant.nominal_R_e2.tolist())),
+        R_e1=tuple(map(tuple, plant.nominal_R_e1.tolist())),
+        r1_e1=tuple(map(float, plant.nominal_r1_e1)),
+        r2_e2=tuple(map(float, plant.nominal_r2_e2)),
+    )
+    return plant, ranges
 
 
 def load_gains(path: Path | None):
@@ -232,6 +244,10 @@ def main(argv=None) -> int:
     try:
         if args.command == "reproduce":
             return reproduce(args)
+        if args.command == "tune":
+            from jaxident import tuning
+
+            return tuning.main(args)
     except ValueError as e:
         sys.stderr.write(f"jaxident {args.command}: error: {e}\n")
         return 2

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any
 
 import jax
@@ -12,6 +11,7 @@ import jax.numpy as jnp
 from jaxident import controller, metrics
 from jaxident.scenarios import Scenario
 from jaxident.types import Gains, Trace, TrialParams
+from jaxident.validation import check_rates
 
 Array = jax.Array
 
@@ -32,19 +32,9 @@ class Horizon:
 
     def layout(self, dt: float) -> tuple[int, int]:
         """(number of recorded samples, control steps per sample)."""
-        if not self.seconds > 0:
-            raise ValueError(f"horizon must be positive, got {self.seconds} s")
-        if not self.record_hz > 0:
-            raise ValueError(f"record rate must be positive, got {self.record_hz} Hz")
+        check_rates(dt, self.seconds, self.record_hz)
         per = round(1.0 / (dt * self.record_hz))
-        if per < 1 or not math.isclose(per * dt * self.record_hz, 1.0, rel_tol=1e-6):
-            raise ValueError(
-                f"the control rate {1 / dt:g} Hz must be a whole multiple of the "
-                f"record rate {self.record_hz:g} Hz"
-            )
         n = round(self.seconds * self.record_hz)
-        if n < 1:
-            raise ValueError("horizon shorter than one recording period")
         return n, per
 
 
@@ -55,6 +45,7 @@ def rollout(
     scenario: Scenario,
     horizon: Horizon = Horizon(),
     checkpoint: bool = True,
+    truncate_every: int | None = None,
 ) -> Trace:
     """Run the closed loop measure → controller → plant for one trial.
 
@@ -71,6 +62,12 @@ def rollout(
       scenario: static scenario configuration.
       horizon: static timing.
       checkpoint: rematerialise each recording period in reverse mode.
+      truncate_every: truncated backpropagation: if set to K, the carry is
+        passed through `jax.lax.stop_gradient` at the start of every K-th
+        recording period (0, K, 2K, …), so a gradient reaches back at most K
+        periods. The forward values are unchanged; with K ≥ the number of
+        periods the gradient is the full one (the initial carry does not
+        depend on the gains). None (default): full backpropagation.
 
     Returns:
       A `Trace` whose leaves have a leading time axis of ``horizon`` samples.
@@ -114,7 +111,18 @@ def rollout(
         return carry, sample
 
     body = jax.checkpoint(record_period) if checkpoint else record_period
-    _, trace = jax.lax.scan(body, (plant_state, ctrl_state), None, length=n_rec)
+    if truncate_every is None:
+        _, trace = jax.lax.scan(body, (plant_state, ctrl_state), None, length=n_rec)
+        return trace
+    if truncate_every < 1:
+        raise ValueError(f"truncate_every must be a positive period count, got {truncate_every}")
+
+    def truncated(carry, i):
+        cut = i % truncate_every == 0
+        carry = jax.tree_util.tree_map(lambda x: jnp.where(cut, jax.lax.stop_gradient(x), x), carry)
+        return body(carry, None)
+
+    _, trace = jax.lax.scan(truncated, (plant_state, ctrl_state), jnp.arange(n_rec))
     return trace
 
 

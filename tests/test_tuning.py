@@ -1,0 +1,291 @@
+"""Gain tuning: gradients against finite differences, vmap/grad, truncation,
+parameterisation, resume, non-finite steps, CLI errors and the notebook."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from jaxident import tuning
+from jaxident.plants.analytic import AnalyticPlant
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.trials import TrialRanges, sample_trials
+from jaxident.types import paper_gains
+
+FD_RTOL = 1e-3  # the issue's bound on |grad − FD| / |FD|
+FD_STEP = 1e-4  # central-difference step in the unconstrained coordinates
+# With the penalties on, the loss is ~500× larger and its max-over-time terms
+# have kinks; a component below this fraction of the largest one (R, whose
+# gradient is ~1e-7 of it) is compared at that absolute level.
+FD_FLOOR = 1e-6
+
+# Few, fixed, small shapes: 2 trials × 0.2 s at 1 kHz, recorded at 20 Hz.
+HORIZON = Horizon(seconds=0.2, record_hz=20.0)
+N_REC = 4
+BATCH = 2
+SCENARIO = get_scenario("simultaneous")
+
+
+def analytic():
+    return AnalyticPlant(), TrialRanges()
+
+
+# Any plant with the rollout interface can be added here (e.g. the MJX plant).
+PLANTS = {"analytic": analytic}
+
+
+def _trials64(ranges, scenario=SCENARIO, n=BATCH, seed=11):
+    return sample_trials(
+        seed, n, ranges, 0.15, scenario.translate, scenario.rotate, dtype=jnp.float64
+    )
+
+
+def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
+    """Compare the reverse-mode gradient with central differences, per free parameter.
+
+    Two checks on one compiled loss: the identification error alone (every
+    component within FD_RTOL relative), then with the peak-force and
+    peak-velocity penalties made active by low limits. α is set to 0.4 for the
+    second: at α = 0.5 both arms move equally fast and max ‖q̇‖_∞ has a kink
+    exactly there. Returns the relative errors per coordinate label.
+    """
+    problem = tuning.Problem(plant, scenario, HORIZON, tuple(free), tuning.LossConfig(w_qdot=1.0))
+    trials = _trials64(ranges, scenario)
+    ev = jax.jit(tuning.make_eval(problem))
+    vg = jax.jit(tuning.value_and_grad(problem))
+    inf = jnp.asarray(np.inf)
+    errors = {}
+    for case, alpha in (("error", 0.5), ("penalties", 0.4)):
+        fixed = paper_gains(jnp.float64)._replace(alpha=jnp.asarray(alpha))
+        u0 = tuning.to_unconstrained(fixed, free)
+        limits = tuning.Limits(inf, inf)
+        if case == "penalties":
+            _, aux = ev(u0, fixed, trials, limits)
+            limits = tuning.Limits(0.8 * aux["force_peak"], 0.8 * aux["qdot_peak"])
+        (_, aux), g = vg(u0, fixed, trials, limits)
+        assert (float(aux["penalty"]) > 0.0) == (case == "penalties")
+        flat, unravel = ravel_pytree(u0)
+        f = lambda x, fx=fixed, lim=limits, unr=unravel: ev(unr(x), fx, trials, lim)[0]
+        gflat = np.asarray(ravel_pytree(g)[0])
+        fd = np.array(
+            [
+                (f(flat + FD_STEP * e) - f(flat - FD_STEP * e)) / (2 * FD_STEP)
+                for e in np.eye(flat.size)
+            ]
+        )
+        floor = FD_FLOOR * np.max(np.abs(fd)) if case == "penalties" else 0.0
+        err = np.abs(gflat - fd) / np.maximum(np.abs(fd), max(floor, 1e-300))
+        # ravel_pytree flattens a dict in sorted key order.
+        labels = [f"{n}[{i}]" for n in sorted(u0) for i in range(np.size(u0[n]))]
+        bad = [
+            f"{lab}: grad {a:.6e}, fd {b:.6e}, rel {e:.2e}"
+            for lab, a, b, e in zip(labels, gflat, fd, err, strict=True)
+            if e > FD_RTOL
+        ]
+        assert not bad, f"{case}: gradient disagrees with finite differences:\n" + "\n".join(bad)
+        errors[case] = dict(zip(labels, err.tolist(), strict=True))
+    return errors
+
+
+@pytest.mark.parametrize("plant_name", sorted(PLANTS))
+def test_gradient_matches_finite_differences(plant_name):
+    plant, ranges = PLANTS[plant_name]()
+    with jax.enable_x64(True):
+        check_fd_gradient(plant, ranges)
+
+
+def test_vmap_grad_equals_grad_vmap():
+    plant, ranges = analytic()
+    free = tuning.DEFAULT_FREE
+    problem = tuning.Problem(plant, SCENARIO, HORIZON, free)
+    with jax.enable_x64(True):
+        fixed = paper_gains(jnp.float64)
+        trials = _trials64(ranges)
+        u0 = tuning.to_unconstrained(fixed, free)
+        per_trial = jax.grad(lambda u, tr: tuning.trial_loss(u, fixed, tr, problem))
+        a = jax.jit(jax.vmap(per_trial, in_axes=(None, 0)))(u0, trials)
+        batched = lambda u: jax.vmap(lambda tr: tuning.trial_loss(u, fixed, tr, problem))(trials)
+        b = jax.jit(jax.jacrev(batched))(u0)
+        for name in free:
+            np.testing.assert_allclose(a[name], b[name], rtol=1e-9, atol=1e-12, err_msg=name)
+
+
+def test_truncation_at_horizon_is_full_gradient():
+    plant, ranges = analytic()
+    free = tuning.TUNABLE  # the FD test's problem, so the full gradient is compiled once
+    loss = tuning.LossConfig(w_qdot=1.0)
+    with jax.enable_x64(True):
+        fixed = paper_gains(jnp.float64)
+        trials = _trials64(ranges)
+        u0 = tuning.to_unconstrained(fixed, free)
+        lim = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+        out = {}
+        for k in (None, N_REC, 1):
+            p = tuning.Problem(plant, SCENARIO, HORIZON, free, loss, truncate_every=k)
+            out[k] = jax.jit(tuning.value_and_grad(p))(u0, fixed, trials, lim)
+        (l_full, _), g_full = out[None]
+        (l_h, _), g_h = out[N_REC]
+        (l_1, _), g_1 = out[1]
+        assert float(l_full) == float(l_h) == float(l_1)  # forward unchanged
+        for name in free:
+            np.testing.assert_allclose(g_h[name], g_full[name], rtol=1e-12, err_msg=name)
+        # Truncating every period does cut the gradient.
+        assert not np.allclose(g_1["Q"], g_full["Q"], rtol=1e-6)
+
+
+def test_parameterisation_round_trip_and_validity():
+    rng = np.random.default_rng(0)
+    g = paper_gains(jnp.float32)
+    for _ in range(5):
+        A = rng.normal(size=(3, 3))
+        Q = A @ A.T + 0.1 * np.eye(3)
+        B = rng.normal(size=(3, 3))
+        R = 1e-2 * (B @ B.T + 0.1 * np.eye(3))
+        vals = dict(
+            gamma_t=rng.uniform(1, 1e4),
+            gamma_k=rng.uniform(1, 1e3),
+            alpha_f=rng.uniform(1e-3, 1),
+            beta_f=rng.uniform(1e-3, 1),
+            alpha_tau=rng.uniform(1e-3, 1),
+            beta_tau=rng.uniform(1e-3, 1),
+            Q=Q,
+            R=R,
+            alpha=rng.uniform(0.01, 0.99),
+        )
+        gi = g._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in vals.items()})
+        back = tuning.from_unconstrained(tuning.to_unconstrained(gi, tuning.TUNABLE), g)
+        for k, v in vals.items():
+            np.testing.assert_allclose(getattr(back, k), v, rtol=2e-4, atol=1e-6, err_msg=k)
+    # Any unconstrained values give valid gains.
+    for scale in (0.1, 1.0):
+        u = {
+            k: jnp.asarray(rng.normal(size=np.shape(v)) * scale, jnp.float32)
+            for k, v in tuning.to_unconstrained(g, tuning.TUNABLE).items()
+        }
+        v = tuning.from_unconstrained(u, g)
+        for k in tuning.POSITIVE:
+            assert float(getattr(v, k)) > 0, k
+        assert 0.0 <= float(v.alpha) <= 1.0
+        for k in ("Q", "R"):
+            M = np.asarray(getattr(v, k), np.float64)
+            np.testing.assert_allclose(M, M.T, rtol=1e-6, atol=1e-30)
+            assert np.all(np.isfinite(M))
+            assert np.all(np.linalg.eigvalsh(M) > 0), k
+    # The paper's gains are the origin of α's logit.
+    assert float(tuning.to_unconstrained(g, ("alpha",))["alpha"]) == 0.0
+
+
+def test_unknown_free_name_lists_valid_names():
+    with pytest.raises(ValueError, match="unknown free parameter.*valid names: gamma_t"):
+        tuning.parse_free("gamma_t,stiffness")
+    assert tuning.parse_free("Q, gamma_t") == ("gamma_t", "Q")
+    assert tuning.parse_free(None) == tuning.DEFAULT_FREE
+
+
+def _cfg(**kw):
+    base = dict(
+        scenario="simultaneous",
+        steps=4,
+        batch=BATCH,
+        horizon=HORIZON.seconds,
+        record_hz=HORIZON.record_hz,
+        val_every=2,
+        val_trials=BATCH,
+        lr=0.1,
+    )
+    return tuning.TuneConfig(**{**base, **kw})
+
+
+def test_resume_gives_the_same_parameters(tmp_path):
+    plant, ranges = analytic()
+    cfg = _cfg()
+    full = tuning.tune(cfg, plant, ranges, out=tmp_path / "a", log=None)
+    tuning.tune(cfg, plant, ranges, out=tmp_path / "b", log=None, stop_after=2)
+    ck = tuning.CHECKPOINT_FILE
+    assert json.loads((tmp_path / "b" / tuning.CONFIG_FILE).read_text())["batch"] == BATCH
+    assert (tmp_path / "b" / ck).exists()
+    resumed = tuning.tune(cfg, plant, ranges, out=tmp_path / "b", resume=True, log=None)
+    for name in cfg.free:
+        np.testing.assert_array_equal(resumed.u[name], full.u[name], err_msg=name)
+        np.testing.assert_array_equal(resumed.best_u[name], full.best_u[name], err_msg=name)
+    assert [h.get("val") for h in resumed.history] == [h.get("val") for h in full.history]
+    assert not np.allclose(full.u["gamma_t"], np.log(1000.0))  # it did move
+    # A second fresh run into the same directory is refused.
+    with pytest.raises(ValueError, match="--resume"):
+        tuning.tune(cfg, plant, ranges, out=tmp_path / "a", log=None)
+
+
+def test_resume_with_other_settings_is_refused(tmp_path):
+    plant, ranges = analytic()
+    (tmp_path / tuning.CONFIG_FILE).write_text(json.dumps(_cfg().to_json()))
+    (tmp_path / tuning.CHECKPOINT_FILE).write_bytes(b"")
+    with pytest.raises(ValueError, match=r"batch: saved 2, now 3"):
+        tuning.tune(_cfg(batch=3), plant, ranges, out=tmp_path, resume=True, log=None)
+    lw = tuning.LossConfig(w_pc=5.0)
+    with pytest.raises(ValueError, match=r"loss\.w_pc: saved 2\.0, now 5\.0"):
+        tuning.tune(_cfg(loss=lw), plant, ranges, out=tmp_path, resume=True, log=None)
+    with pytest.raises(ValueError, match=r"free: saved"):
+        tuning.tune(_cfg(free=("Q",)), plant, ranges, out=tmp_path, resume=True, log=None)
+
+
+def test_nonfinite_step_is_skipped_and_counted():
+    plant, ranges = analytic()
+    cfg = _cfg()
+    problem = tuning.Problem(plant, SCENARIO, HORIZON, cfg.free, cfg.loss)
+    opt = tuning.optimizer(cfg)
+    step = tuning.make_train_step(problem, opt)
+    fixed = paper_gains()
+    u = tuning.to_unconstrained(fixed, cfg.free)
+    state = opt.init(u)
+    lim = tuning.Limits(jnp.asarray(100.0), jnp.asarray(100.0))
+    good = sample_trials(0, BATCH, ranges)
+    bad = good._replace(p_e2=good.p_e2.at[0, 0].set(jnp.nan))
+    u1, state, loss, _ = step(u, state, fixed, bad, lim)
+    assert not np.isfinite(float(loss))
+    assert tuning.nonfinite_count(state) == 1
+    for name in cfg.free:
+        np.testing.assert_array_equal(u1[name], u[name], err_msg=name)
+        assert np.all(np.isfinite(u1[name]))
+    u2, state, loss, _ = step(u1, state, fixed, good, lim)
+    assert np.isfinite(float(loss)) and tuning.nonfinite_count(state) == 1
+    assert not np.array_equal(u2["gamma_t"], u1["gamma_t"])
+
+
+NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_tuning.ipynb"
+
+
+@pytest.mark.slow
+def test_notebook_runs_at_reduced_size(tmp_path):
+    nbformat = pytest.importorskip("nbformat")
+    nbclient = pytest.importorskip("nbclient")
+    nb = nbformat.read(NOTEBOOK, as_version=4)
+    for cell in nb.cells:
+        assert cell.get("outputs", []) == [], "notebook outputs must be cleared"
+    env = dict(
+        JAXIDENT_NB_STEPS="2",
+        JAXIDENT_NB_BATCH="2",
+        JAXIDENT_NB_HORIZON="0.2",
+        JAXIDENT_NB_VAL_TRIALS="2",
+        JAXIDENT_NB_OUT=str(tmp_path / "nb"),
+    )
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)
+    try:
+        nbclient.NotebookClient(
+            nb, timeout=600, resources={"metadata": {"path": str(tmp_path)}}
+        ).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+    assert (tmp_path / "nb" / "tuned.json").exists()
