@@ -1,0 +1,492 @@
+"""MJX plant: two simulated 7-DOF arms holding the articulated object.
+
+Same interface as `jaxident.plants.analytic.AnalyticPlant` (``reset``,
+``measure``, ``step``, ``truth``, ``dt``, ``n_joints``, ``n_sensors``), but
+the robot is the MJCF of `jaxident.models`: joint servos track the commanded
+joint velocities, the object's slide and hinge are real joints, and the
+wrist wrenches come from MuJoCo's force/torque sensors. Every method is pure
+and jit-free; the caller jits and vmaps.
+
+Timing: one control period ``dt`` runs ``substeps`` MJX physics steps of
+``dt / substeps`` with the servo set points held (zero-order hold). The
+solver runs one Newton iteration (``opt.iterations = 1``): with contacts
+disabled the only constraints are the weld that closes the chain (and the
+joint limits, inactive away from them), whose soft-constraint problem is
+quadratic, so one Newton step solves it; it also keeps MJX free of the
+``while_loop`` that reverse mode cannot differentiate.
+
+Wrist wrench (the ``f``, ``tau`` of a `Measurement`): MuJoCo's force and
+torque sensors at the wrist site ``*_ft`` report the wrench that the wrist
+(the hand's parent) exerts on the hand and everything the hand carries, in
+the site frame, torque about the site. The plant rotates it to the world
+frame, moves the torque to the end-effector point p_e (eq. (9) and (12) use
+torques about p_e), and removes the static gravity load of the payload
+rigidly fixed to the sensor — the hand, and for the surface arm the surface
+link — computed from the current pose, as a robot's payload compensation
+does. What is left is the wrench the end-effector exerts *on* the
+articulated part of the object (pushing into a constraint gives a force
+along the push). The weight of the moving links (slider, rod) is not
+removed: it is carried through the joint, as on the real object. The
+payload's inertial forces are not removed either (small at the paper's
+speeds).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from mujoco import mjx
+
+from jaxident import models
+from jaxident.types import Measurement, TrialParams, Truth
+
+Array = jax.Array
+
+# Nominal grasps of the nominal object (models/dual_arm.xml keyframe "home"):
+# the surface gripper points forward and 0.4 rad to the right, the rod gripper
+# points left (+y), at the joint 0.2 m ahead of it along its own x axis.
+_NOMINAL_P_E2 = (0.65, 0.2, 0.9)
+_YAW_E2 = -0.4
+_NOMINAL_R_E2 = (
+    (math.cos(_YAW_E2), -math.sin(_YAW_E2), 0.0),
+    (math.sin(_YAW_E2), math.cos(_YAW_E2), 0.0),
+    (0.0, 0.0, 1.0),
+)
+_NOMINAL_R_E1 = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
+_NOMINAL_R1_E1 = (0.2, 0.0, 0.0)
+_NOMINAL_R2_E2 = (0.0, -0.15, 0.0)
+
+
+class PlantState(NamedTuple):
+    """State of the MJX plant for one trial (ground truth inside)."""
+
+    data: mjx.Data  # MJX state; kinematics refreshed to the current qpos
+    fields: models.TrialFields  # this trial's model fields
+    q_ref: Array  # shape=(14,), servo set points
+    wrench: Array  # shape=(2, 6), noise-free [f; τ] of (surface, rod), world, about p_e
+    step: Array  # shape=(), int32 control-step count (noise stream)
+    sensor_bias: Array  # shape=(2, 6)
+    key: Array  # shape=(2,)
+    ik_error: Array  # shape=(), IK residual at reset [m and rad, 2-norm of both arms]
+
+
+class _Ids(NamedTuple):
+    """Static indices (numpy / Python ints)."""
+
+    model: models.ModelIds
+    qpos_arm: np.ndarray  # (14,) qpos addresses of q = [q1; q2]
+    dof_arm: np.ndarray  # (14,)
+    qpos_slide: int
+    qpos_hinge: int
+    dof_slide: int
+    dof_hinge: int
+    ee_site: tuple  # (rod, surface)
+    ft_site: tuple  # (rod, surface)
+    sens_adr: tuple  # ((f, τ) rod, (f, τ) surface)
+    payload: tuple  # (rod bodies, surface bodies)
+
+
+def _ids(m: mujoco.MjModel) -> _Ids:
+    n2i = lambda obj, n: int(mujoco.mj_name2id(m, obj, n))
+    J, S, B, SE = (
+        mujoco.mjtObj.mjOBJ_JOINT,
+        mujoco.mjtObj.mjOBJ_SITE,
+        mujoco.mjtObj.mjOBJ_BODY,
+        mujoco.mjtObj.mjOBJ_SENSOR,
+    )
+    jids = [n2i(J, n) for n in models.ARM_JOINTS]
+    sl, hi = n2i(J, models.SLIDE_JOINT), n2i(J, models.HINGE_JOINT)
+    adr = lambda n: int(m.sensor_adr[n2i(SE, n)])
+    return _Ids(
+        model=models.model_ids(m),
+        qpos_arm=np.asarray(m.jnt_qposadr[jids]),
+        dof_arm=np.asarray(m.jnt_dofadr[jids]),
+        qpos_slide=int(m.jnt_qposadr[sl]),
+        qpos_hinge=int(m.jnt_qposadr[hi]),
+        dof_slide=int(m.jnt_dofadr[sl]),
+        dof_hinge=int(m.jnt_dofadr[hi]),
+        ee_site=(n2i(S, models.ROD_EE_SITE), n2i(S, models.SURFACE_EE_SITE)),
+        ft_site=(n2i(S, models.ROD_FT_SITE), n2i(S, models.SURFACE_FT_SITE)),
+        sens_adr=(
+            (adr(models.ROD_FORCE), adr(models.ROD_TORQUE)),
+            (adr(models.SURFACE_FORCE), adr(models.SURFACE_TORQUE)),
+        ),
+        payload=(
+            np.asarray([n2i(B, models.ROD_HAND)]),
+            np.asarray([n2i(B, models.SURFACE_HAND), n2i(B, models.SURFACE_BODY)]),
+        ),
+    )
+
+
+def _rot_error(R_target: Array, R: Array) -> Array:
+    """Rotation vector (small-angle form 2·vec(q)) taking R to R_target, world frame."""
+    q = models.mat_to_quat(R_target @ R.T)
+    return 2.0 * q[1:]
+
+
+def _tanhc(x: Array) -> Array:
+    """tanh(x)/x, finite and smooth at 0."""
+    small = jnp.abs(x) < 1e-3
+    xs = jnp.where(small, 1.0, x)
+    return jnp.where(small, 1.0 - x * x / 3.0, jnp.tanh(xs) / xs)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class MJXPlant:
+    """Static configuration of the MJX plant.
+
+    Build it with `MJXPlant.create`, which also fixes the physics timestep.
+
+    Attributes:
+      mx: the shared `mjx.Model` (nominal object; each trial overrides its
+        `models.TrialFields`).
+      mj_model: the MuJoCo C model it was made from (timestep already set).
+      dt: control period [s].
+      substeps: physics steps per control period.
+      n_sensors: 1 (surface arm, as in the paper) or 2 (both wrists).
+      sigma_f, sigma_tau: white sensor noise [N, N m].
+      slide_friction, hinge_friction: Coulomb friction of the object's joints
+        [N, N m], smoothed as F tanh(v/ε) (as in the analytic plant).
+      friction_v_eps, friction_w_eps: the smoothing speeds ε [m/s, rad/s].
+      settle_steps: control steps simulated in `reset` with the set points
+        held, so the servos take up the weight of hands and object before
+        t = 0 (the transient is not part of the trial).
+      ik_iters: damped-least-squares iterations of the reset IK.
+      ik_damping: λ of the IK's damped least squares.
+    """
+
+    mx: mjx.Model
+    mj_model: mujoco.MjModel
+    dt: float = 1e-3
+    substeps: int = 2
+    n_sensors: int = 1
+    sigma_f: float = 0.3
+    sigma_tau: float = 0.02
+    slide_friction: float = 1.0
+    hinge_friction: float = 0.0
+    friction_v_eps: float = 1e-3
+    friction_w_eps: float = 1e-2
+    settle_steps: int = 200
+    ik_iters: int = 40
+    ik_damping: float = 1e-4
+
+    n_joints = 14
+    nominal_p_e2 = np.asarray(_NOMINAL_P_E2)
+    nominal_R_e2 = np.asarray(_NOMINAL_R_E2)
+    nominal_R_e1 = np.asarray(_NOMINAL_R_E1)
+    nominal_r1_e1 = np.asarray(_NOMINAL_R1_E1)
+    nominal_r2_e2 = np.asarray(_NOMINAL_R2_E2)
+
+    @classmethod
+    def create(
+        cls,
+        m: mujoco.MjModel | None = None,
+        *,
+        dt: float = 1e-3,
+        substeps: int = 2,
+        slide_damping: float | None = None,
+        hinge_damping: float | None = None,
+        **config,
+    ) -> MJXPlant:
+        """Make a plant from a MuJoCo model (default: `models.load_model()`).
+
+        Args:
+          m: the dual-arm model; copied, never modified.
+          dt: control period [s].
+          substeps: physics steps per control period (timestep = dt/substeps).
+          slide_damping, hinge_damping: viscous friction of the object's joints
+            [N s/m, N m s/rad]; ``None`` keeps the MJCF values (1.0, 0.05).
+          **config: the other dataclass fields (n_sensors, sigma_f, …).
+        """
+        m = models.load_model() if m is None else m
+        models.check_model(m)
+        if not dt > 0 or substeps < 1 or int(substeps) != substeps:
+            raise ValueError(f"need dt > 0 and a whole substeps >= 1, got {dt}, {substeps}")
+        m = copy.deepcopy(m)
+        m.opt.timestep = dt / substeps
+        m.opt.iterations = 1
+        ids = _ids(m)
+        if slide_damping is not None:
+            m.dof_damping[ids.dof_slide] = slide_damping
+        if hinge_damping is not None:
+            m.dof_damping[ids.dof_hinge] = hinge_damping
+        return cls(mx=mjx.put_model(m), mj_model=m, dt=dt, substeps=int(substeps), **config)
+
+    def __post_init__(self):
+        if self.n_sensors not in (1, 2):
+            raise ValueError(f"n_sensors must be 1 or 2, got {self.n_sensors}")
+        if abs(self.mj_model.opt.timestep * self.substeps - self.dt) > 1e-9 * self.dt:
+            raise ValueError(
+                f"dt = {self.dt} must equal substeps × timestep = "
+                f"{self.substeps} × {self.mj_model.opt.timestep}; build with MJXPlant.create"
+            )
+        for name in ("sigma_f", "sigma_tau", "slide_friction", "hinge_friction"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        object.__setattr__(self, "_ids", _ids(self.mj_model))
+
+    # ---------------------------------------------------------------- internals
+
+    @property
+    def home_q(self) -> np.ndarray:
+        """Arm joints of the ``home`` keyframe (IK seed and null-space target)."""
+        key = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_KEY, models.HOME_KEY)
+        qpos = self.mj_model.key_qpos[key] if key >= 0 else self.mj_model.qpos0
+        return np.asarray(qpos[self._ids.qpos_arm])
+
+    def _limits(self, dtype) -> tuple[Array, Array]:
+        m, ids = self.mj_model, self._ids
+        jnt = [int(np.nonzero(m.jnt_qposadr == a)[0][0]) for a in ids.qpos_arm]
+        lim = m.jnt_limited[jnt].astype(bool)
+        lo = np.where(lim, m.jnt_range[jnt, 0], -np.inf)
+        hi = np.where(lim, m.jnt_range[jnt, 1], np.inf)
+        return jnp.asarray(lo, dtype), jnp.asarray(hi, dtype)
+
+    def model(self, state_or_fields) -> mjx.Model:
+        """The `mjx.Model` of one trial (from a `PlantState` or `TrialFields`)."""
+        fields = getattr(state_or_fields, "fields", state_or_fields)
+        return models.apply_trial_fields(self.mx, fields)
+
+    def _qpos(self, d: mjx.Data, q_arm: Array) -> Array:
+        return d.qpos.at[self._ids.qpos_arm].set(q_arm)
+
+    def _kinematics(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """Poses, joint axes and com-frame dofs for the current qpos (for jac)."""
+        return mjx.com_pos(m, mjx.kinematics(m, d))
+
+    def _site_jac(self, m: mjx.Model, d: mjx.Data, arm: int) -> Array:
+        """6×7 Jacobian [linear; angular] of end-effector ``arm`` (0 rod, 1 surface)."""
+        site = self._ids.ee_site[arm]
+        jacp, jacr = mjx.jac(m, d, d.site_xpos[site], m.site_bodyid[site])
+        cols = self._ids.dof_arm[7 * arm : 7 * arm + 7]
+        return jnp.concatenate([jacp[cols].T, jacr[cols].T], axis=0)
+
+    def _wrench(self, m: mjx.Model, d: mjx.Data) -> Array:
+        """Noise-free wrist wrenches (rows: surface, rod), world frame, about p_e.
+
+        Uses the poses stored with the sensor data (the state the sensors
+        were evaluated at), so frame, reference point and payload match.
+        """
+        ids = self._ids
+        g = m.opt.gravity
+        rows = []
+        for arm in (1, 0):  # surface first: row 0 of a Measurement
+            fa, ta = ids.sens_adr[arm]
+            ft, ee = ids.ft_site[arm], ids.ee_site[arm]
+            R = d.site_xmat[ft]
+            f = R @ d.sensordata[fa : fa + 3]
+            tau_ft = R @ d.sensordata[ta : ta + 3]
+            p_ee = d.site_xpos[ee]
+            tau = tau_ft + jnp.cross(d.site_xpos[ft] - p_ee, f)
+            bodies = ids.payload[arm]
+            mass = m.body_mass[bodies]
+            f_pay = -mass[:, None] * g[None, :]  # what holds the payload still
+            tau_pay = jnp.cross(d.xipos[bodies] - p_ee, f_pay).sum(0)
+            rows.append(jnp.concatenate([f - f_pay.sum(0), tau - tau_pay]))
+        return jnp.stack(rows)
+
+    def _friction_damping(self, m: mjx.Model, d: mjx.Data) -> mjx.Model:
+        """Model whose damping carries the smooth Coulomb friction of the object.
+
+        F tanh(v/ε) is written as a velocity-dependent damping c(v) v with
+        c(v) = (F/ε) tanh(v/ε)/(v/ε) evaluated at the current velocity, so the
+        implicitfast integrator treats it implicitly (stable for any ε).
+        """
+        ids = self._ids
+        damp = m.dof_damping
+        for dof, F, eps in (
+            (ids.dof_slide, self.slide_friction, self.friction_v_eps),
+            (ids.dof_hinge, self.hinge_friction, self.friction_w_eps),
+        ):
+            if F > 0:
+                damp = damp.at[dof].add(F / eps * _tanhc(d.qvel[dof] / eps))
+        return m.replace(dof_damping=damp)
+
+    def _physics(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+        """``substeps`` MJX steps with the current ctrl."""
+
+        def sub(d, _):
+            return mjx.step(self._friction_damping(m, d), d), None
+
+        d, _ = jax.lax.scan(sub, d, None, length=self.substeps)
+        return d
+
+    def _advance(self, m, d, q_ref, qdot):
+        ctrl = jnp.concatenate([q_ref, qdot]).astype(d.ctrl.dtype)
+        d = self._physics(m, d.replace(ctrl=ctrl))
+        wrench = self._wrench(m, d)
+        return self._kinematics(m, d), wrench
+
+    # --------------------------------------------------------------- reset / IK
+
+    def solve_ik(self, trial: TrialParams) -> tuple[Array, Array]:
+        """Arm joints that close the chain at t = 0, and the residual.
+
+        Targets: surface end-effector at (p_e2, R_e2); rod end-effector at
+        orientation R_e1 and position p_c − R_e1 r1_e1 with p_c = p_e2 +
+        R_e2 r2_e2 (eq. (1)). Damped least squares from the ``home`` posture,
+        with a null-space pull towards it, clipped to the joint limits.
+
+        Returns:
+          q: shape (14,), ``[q1; q2]``.
+          residual: shape (), 2-norm of the 12 pose errors [m, rad].
+        """
+        fields = models.trial_fields(self.mx, self._ids.model, trial)
+        m = models.apply_trial_fields(self.mx, fields)
+        dtype = m.body_pos.dtype
+        f = lambda x: jnp.asarray(x, dtype)
+        p2, R2, R1 = f(trial.p_e2), f(trial.R_e2), f(trial.R_e1)
+        p_c = p2 + R2 @ f(trial.obj.r2_e2)
+        p1 = p_c - R1 @ f(trial.obj.r1_e1)
+        targets = ((p1, R1), (p2, R2))
+        lo, hi = self._limits(dtype)
+        q_home = f(self.home_q)
+        d0 = mjx.make_data(m)
+
+        def errors(d):
+            e = []
+            for arm, (pt, Rt) in enumerate(targets):
+                site = self._ids.ee_site[arm]
+                e.append(
+                    jnp.concatenate([pt - d.site_xpos[site], _rot_error(Rt, d.site_xmat[site])])
+                )
+            return e
+
+        def body(_, q):
+            d = self._kinematics(m, d0.replace(qpos=self._qpos(d0, q)))
+            dq = []
+            for arm, e in enumerate(errors(d)):
+                J = self._site_jac(m, d, arm)
+                JJt = J @ J.T + self.ik_damping * jnp.eye(6, dtype=dtype)
+                Jp = J.T @ jnp.linalg.solve(JJt, jnp.eye(6, dtype=dtype))
+                null = jnp.eye(7, dtype=dtype) - Jp @ J
+                qa = q[7 * arm : 7 * arm + 7]
+                dq.append(Jp @ e + null @ (0.2 * (q_home[7 * arm : 7 * arm + 7] - qa)))
+            return jnp.clip(q + jnp.concatenate(dq), lo, hi).astype(q.dtype)
+
+        q = jax.lax.fori_loop(0, self.ik_iters, body, q_home)
+        d = self._kinematics(m, d0.replace(qpos=self._qpos(d0, q)))
+        residual = jnp.linalg.norm(jnp.concatenate(errors(d)))
+        return q, residual
+
+    def reset(self, trial: TrialParams) -> PlantState:
+        """Grasp the trial's object: IK, closed chain, servos settled.
+
+        The arms are placed by `solve_ik` with the object's joints at zero,
+        so the weld starts satisfied; then ``settle_steps`` control periods
+        with the set points held let the servos take up the static load.
+        ``ik_error`` records the IK residual (see `check_reachable`).
+        """
+        fields = models.trial_fields(self.mx, self._ids.model, trial)
+        m = models.apply_trial_fields(self.mx, fields)
+        q, residual = self.solve_ik(trial)
+        d = mjx.make_data(m)
+        d = d.replace(qpos=self._qpos(d, q))
+        zeros = jnp.zeros(self.n_joints, q.dtype)
+        d = mjx.forward(m, d.replace(ctrl=jnp.concatenate([q, zeros]).astype(d.ctrl.dtype)))
+        d = self._kinematics(m, d)
+        wrench = self._wrench(m, d)
+
+        def settle(carry, _):
+            d, _ = carry
+            return self._advance(m, d, q, zeros), None
+
+        if self.settle_steps > 0:
+            (d, wrench), _ = jax.lax.scan(settle, (d, wrench), None, length=self.settle_steps)
+        return PlantState(
+            data=d.replace(time=jnp.zeros_like(d.time)),
+            fields=fields,
+            q_ref=q,
+            wrench=wrench,
+            step=jnp.zeros((), jnp.int32),
+            sensor_bias=jnp.asarray(trial.sensor_bias, q.dtype),
+            key=trial.key,
+            ik_error=residual,
+        )
+
+    # ------------------------------------------------------------ the interface
+
+    def step(self, state: PlantState, qdot: Array) -> PlantState:
+        """Integrate the set points q_ref += dt q̇ and simulate one control period."""
+        m = self.model(state)
+        q_ref = state.q_ref + self.dt * qdot
+        d, wrench = self._advance(m, state.data, q_ref, qdot)
+        return state._replace(data=d, q_ref=q_ref, wrench=wrench, step=state.step + 1)
+
+    def measure(self, state: PlantState) -> Measurement:
+        """Poses, twists [linear; angular], J = diag{J1, J2} (eq. (11)), q, wrench."""
+        m = self.model(state)
+        d = state.data
+        ids = self._ids
+        dtype = d.qpos.dtype
+        J1, J2 = self._site_jac(m, d, 0), self._site_jac(m, d, 1)
+        qd = d.qvel[ids.dof_arm]
+        z = jnp.zeros((6, 7), dtype)
+        J = jnp.block([[J1, z], [z, J2]])
+        lo, hi = self._limits(dtype)
+        S = self.n_sensors
+        noise = jax.random.normal(jax.random.fold_in(state.key, state.step), (S, 6), dtype)
+        w = state.wrench[:S] + state.sensor_bias[:S]
+        f = w[:, :3] + self.sigma_f * noise[:, :3]
+        tau = w[:, 3:] + self.sigma_tau * noise[:, 3:]
+        e1, e2 = ids.ee_site
+        return Measurement(
+            p1=d.site_xpos[e1],
+            R1=d.site_xmat[e1],
+            v1=J1 @ qd[:7],
+            p2=d.site_xpos[e2],
+            R2=d.site_xmat[e2],
+            v2=J2 @ qd[7:],
+            J=J,
+            q=d.qpos[ids.qpos_arm],
+            q_lo=lo,
+            q_hi=hi,
+            f=f,
+            tau=tau,
+        )
+
+    def truth(self, state: PlantState) -> Truth:
+        """Joint point p_c (hinge anchor, rod side) and the world axes t, k."""
+        d, ids = state.data, self._ids.model
+        return Truth(
+            p_c=d.xanchor[ids.hinge_jnt], t=d.xaxis[ids.slide_jnt], k=d.xaxis[ids.hinge_jnt]
+        )
+
+    def weld_error(self, state: PlantState) -> Array:
+        """Distance [m] between the rod's grasp site and the rod end-effector."""
+        d = state.data
+        return jnp.linalg.norm(
+            d.site_xpos[self._ids.model.rod_grasp_site] - d.site_xpos[self._ids.ee_site[0]]
+        )
+
+
+def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> None:
+    """Raise if the reset IK cannot close the chain for some trials.
+
+    Args:
+      plant: the MJX plant.
+      trials: a batch of trials (leading axis).
+      tol: largest accepted IK residual (2-norm of the pose errors, m and rad).
+
+    Raises:
+      ValueError: naming the indices of the unreachable trials and their residuals.
+    """
+    _, res = jax.vmap(plant.solve_ik)(trials)
+    res = np.asarray(res)
+    bad = np.nonzero(~(res <= tol))[0]
+    if bad.size:
+        shown = ", ".join(f"{i} ({res[i]:.2g})" for i in bad[:20])
+        raise ValueError(
+            f"{bad.size} of {res.size} trials are not reachable by both arms (IK residual "
+            f"> {tol}): trial (residual) {shown}{' …' if bad.size > 20 else ''}"
+        )
+
+
+__all__ = ["MJXPlant", "PlantState", "check_reachable"]

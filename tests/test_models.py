@@ -1,0 +1,132 @@
+"""The dual-arm MJCF: loading, checking, and the per-trial model fields."""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+import pathlib  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from mujoco import mjx  # noqa: E402
+
+from jaxident import models  # noqa: E402
+from jaxident.plants.mjx import MJXPlant  # noqa: E402
+from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
+
+_FIELD_TOL = 1e-6  # nominal trial vs the MJCF's own values [m, unit quaternions]
+_ANCHOR_TOL = 1e-5  # world joint point from batched kinematics vs p_e2 + R_e2 r2_e2 [m]
+_BATCH = 1024
+
+
+def _ranges() -> TrialRanges:
+    return TrialRanges(
+        p_e2=tuple(MJXPlant.nominal_p_e2),
+        R_e2=tuple(map(tuple, MJXPlant.nominal_R_e2)),
+        R_e1=tuple(map(tuple, MJXPlant.nominal_R_e1)),
+    )
+
+
+def test_model_loads_and_passes_check():
+    m = models.load_model()
+    assert m.nq == m.nv == 16 and m.nu == 28 and m.neq == 1
+    assert m.opt.iterations == 1
+    assert m.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT
+    mujoco.mj_forward(m, mujoco.MjData(m))
+
+
+def test_packaged_copy_is_identical():
+    repo = pathlib.Path(models.__file__).resolve().parents[1]
+    assert (repo / "models" / models.MODEL_FILE).read_bytes() == (
+        repo / "jaxident" / "assets" / models.MODEL_FILE
+    ).read_bytes()
+
+
+def _xml_without(line: str) -> str:
+    xml = models.model_path().read_text()
+    assert line in xml
+    return xml.replace(line, "")
+
+
+def test_missing_sensor_is_named():
+    m = mujoco.MjModel.from_xml_string(_xml_without('<torque name="l_ft_torque" site="l_ft"/>'))
+    with pytest.raises(ValueError, match=r"missing sensor\(s\) \['l_ft_torque'\].*l_ft_force"):
+        models.check_model(m)
+
+
+def test_missing_site_is_named():
+    m = mujoco.MjModel.from_xml_string(_xml_without('<site name="joint_point" class="marker"/>'))
+    with pytest.raises(ValueError, match=r"missing site\(s\) \['joint_point'\].*rod_grasp"):
+        models.check_model(m)
+
+
+def test_home_keyframe_closes_the_chain():
+    m = models.load_model()
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, 0)
+    mujoco.mj_forward(m, d)
+    gap = d.site("rod_grasp").xpos - d.site("r_ee").xpos
+    assert np.linalg.norm(gap) < 1e-3
+
+
+def test_nominal_trial_reproduces_the_mjcf():
+    m = models.load_model()
+    ids = models.model_ids(m)
+    trial = sample_trials(0, 1, _ranges())
+    trial = jax.tree_util.tree_map(lambda x: x[0], trial)
+    obj = trial.obj._replace(
+        r1_e1=jnp.asarray(MJXPlant.nominal_r1_e1, jnp.float32),
+        r2_e2=jnp.asarray(MJXPlant.nominal_r2_e2, jnp.float32),
+        t_e2=jnp.asarray([0.0, 1.0, 0.0]),
+        k_e2=jnp.asarray([0.0, 0.0, 1.0]),
+    )
+    trial = trial._replace(
+        obj=obj,
+        R_e2=jnp.asarray(MJXPlant.nominal_R_e2, jnp.float32),
+        R_e1=jnp.asarray(MJXPlant.nominal_R_e1, jnp.float32),
+    )
+    fields = models.trial_fields(m, ids, trial)
+    for name in ("body_pos", "body_ipos", "jnt_axis", "site_pos", "site_quat"):
+        err = np.abs(np.asarray(getattr(fields, name)) - getattr(m, name)).max()
+        assert err < _FIELD_TOL, (name, err)
+
+
+def test_vmapped_models_hold_distinct_objects():
+    """One vmapped call over 1024 models batched only on the TrialFields."""
+    m = models.load_model()
+    mx = mjx.put_model(m)
+    ids = models.model_ids(m)
+    trials = sample_trials(3, _BATCH, _ranges())
+    fields = jax.vmap(lambda tr: models.trial_fields(mx, ids, tr))(trials)
+    batched = models.apply_trial_fields(mx, fields)  # leading axis on the fields only
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, models.HOME_KEY)
+    d = mjx.make_data(mx).replace(qpos=jnp.asarray(m.key_qpos[key], jnp.float32))
+
+    def anchor(mm, d):
+        return mjx.kinematics(mm, d).xanchor[ids.hinge_jnt]
+
+    # Everything outside the TrialFields stays shared (in_axes None).
+    xa = jax.jit(jax.vmap(anchor, in_axes=(models.trial_in_axes(mx), None)))(batched, d)
+    assert xa.shape == (_BATCH, 3)
+    # The arms sit at the home pose, so the joint point is the home left
+    # end-effector pose composed with each trial's r2_e2.
+    dh = mujoco.MjData(m)
+    dh.qpos[:] = m.key_qpos[key]
+    mujoco.mj_kinematics(m, dh)
+    site = dh.site(models.SURFACE_EE_SITE)
+    expect = site.xpos + np.asarray(trials.obj.r2_e2) @ site.xmat.reshape(3, 3).T
+    assert np.abs(np.asarray(xa) - expect).max() < _ANCHOR_TOL
+    assert len(np.unique(np.round(np.asarray(xa), 6), axis=0)) == _BATCH
+
+
+def test_trial_mj_model_matches_fields():
+    m = models.load_model()
+    trial = jax.tree_util.tree_map(lambda x: x[0], sample_trials(5, 1, _ranges()))
+    mt = models.trial_mj_model(m, trial)
+    fields = models.trial_fields(m, models.model_ids(m), trial)
+    assert np.allclose(mt.jnt_axis, np.asarray(fields.jnt_axis), atol=_FIELD_TOL)
+    assert not np.allclose(mt.jnt_axis, m.jnt_axis)  # a copy was changed, not m
+    mujoco.mj_forward(mt, mujoco.MjData(mt))
