@@ -209,6 +209,10 @@ def reproduce(args) -> int:
             estimate_k=sc.rotate,
         )
         validation.check_trials(trials)
+        if args.plant == "mjx":
+            from jaxident.plants.mjx import check_reachable
+
+            check_reachable(plant, trials)
         trace, finite, wall = runner.run(plant, gains, trials, sc, horizon)
         s = report.scenario_summary(sc, trace, finite, wall)
         summaries[sc.name] = s

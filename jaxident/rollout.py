@@ -72,6 +72,13 @@ def rollout(
     Returns:
       A `Trace` whose leaves have a leading time axis of ``horizon`` samples.
     """
+    # GPUs default to reduced-precision (TF32) float32 matmuls, which is too
+    # coarse for rotations and the Riccati update: ask for full precision.
+    with jax.default_matmul_precision("highest"):
+        return _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
+
+
+def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every) -> Trace:
     dt = plant.dt
     n_rec, per = horizon.layout(dt)
     plant_state = plant.reset(trial)

@@ -160,6 +160,7 @@ def sample_trials(
         raise ValueError("k_tilt must be in [0, pi/2): t and k must not be collinear")
     base = jax.random.PRNGKey(seed)
     keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + n))
-    return jax.vmap(
-        lambda k: sample_trial(k, ranges, initial_error, estimate_t, estimate_k, dtype)
-    )(keys)
+    with jax.default_matmul_precision("highest"):  # no TF32 rotations on GPUs
+        return jax.vmap(
+            lambda k: sample_trial(k, ranges, initial_error, estimate_t, estimate_k, dtype)
+        )(keys)
