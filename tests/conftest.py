@@ -1,0 +1,44 @@
+"""Shared test configuration.
+
+- A persistent compilation cache under the repository's ``.jax_cache/``
+  (git-ignored), so that a rerun of the suite skips most XLA compiles;
+  ``JAX_COMPILATION_CACHE_DIR`` overrides the location (e.g. a fresh
+  directory to time a cold run).
+- ``x64``: float64 with ``jax_numpy_rank_promotion="raise"``, for every
+  comparison with a reference (NumPy, SciPy, finite differences).
+- ``strict``: rank promotion raises, at the default precision.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import sys
+
+import jax
+import pytest
+
+_REPO = pathlib.Path(__file__).resolve().parents[1]
+if str(_REPO) not in sys.path:  # `from benchmarks import numpy_ref` from any cwd
+    sys.path.insert(0, str(_REPO))
+
+jax.config.update(
+    "jax_compilation_cache_dir",
+    os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(_REPO / ".jax_cache"),
+)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+
+
+@pytest.fixture
+def x64():
+    """Run the test in float64 with implicit rank promotion an error."""
+    with jax.enable_x64(True), jax.numpy_rank_promotion("raise"):
+        yield
+
+
+@pytest.fixture
+def strict():
+    """Implicit rank promotion is an error (default precision)."""
+    with jax.numpy_rank_promotion("raise"):
+        yield

@@ -1,0 +1,63 @@
+"""The accuracy requirement: the paper's experiments at 40 trials, default options.
+
+Mean over 40 trials at 25 s (sample 2500 of a 30 s trace at 100 Hz), seeds
+0 and 1, the analytic plant with its default noise and friction:
+
+| scenario              | requirement                                        |
+|-----------------------|----------------------------------------------------|
+| translational         | θ_t ≤ 0.045, pc_error < initial                    |
+| rotational            | θ_k ≤ 0.04, pc_error < 0.5 × initial               |
+| simultaneous          | θ_k ≤ 0.05, pc_error < initial                     |
+| simultaneous_true_pc  | θ_t ≤ 0.045                                        |
+
+and every recorded value finite.
+"""
+
+from __future__ import annotations
+
+import jax
+import numpy as np
+import pytest
+
+import jaxident
+from jaxident.plants.analytic import AnalyticPlant
+from jaxident.rollout import Horizon, all_finite, rollout
+
+pytestmark = pytest.mark.slow
+
+_N_TRIALS = 40
+_HORIZON = Horizon(30.0, 100.0)
+_AT = 2500  # 25 s
+
+# scenario: {metric: bound on its mean at 25 s}; "pc_ratio" is pc_error / initial.
+_REQUIREMENTS = {
+    "translational": {"theta_t": 0.045, "pc_ratio": 1.0},
+    "rotational": {"theta_k": 0.04, "pc_ratio": 0.5},
+    "simultaneous": {"theta_k": 0.05, "pc_ratio": 1.0},
+    "simultaneous_true_pc": {"theta_t": 0.045},
+}
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("name", list(_REQUIREMENTS))
+def test_accuracy(name, seed):
+    scenario = jaxident.get_scenario(name)
+    trials = jaxident.sample_trials(
+        seed, _N_TRIALS, estimate_t=scenario.translate, estimate_k=scenario.rotate
+    )
+    gains = jaxident.paper_gains()
+    run = jax.jit(jax.vmap(lambda t: rollout(AnalyticPlant(), gains, t, scenario, _HORIZON)))
+    trace = run(trials)
+    bad = [i for i, ok in enumerate(np.asarray(all_finite(trace))) if not ok]
+    assert not bad, f"{name}, seed {seed}: non-finite trials {bad}"
+    mean = {
+        "theta_t": float(np.mean(np.asarray(trace.theta_t)[:, _AT])),
+        "theta_k": float(np.mean(np.asarray(trace.theta_k)[:, _AT])),
+    }
+    pc = np.asarray(trace.pc_error)
+    if not scenario.oracle_pc:
+        mean["pc_ratio"] = float(np.mean(pc[:, _AT]) / np.mean(pc[:, 0]))
+    print(f"{name} seed {seed}: " + ", ".join(f"{k} {v:.4f}" for k, v in mean.items()))
+    for metric, bound in _REQUIREMENTS[name].items():
+        ok = mean[metric] < bound if metric == "pc_ratio" else mean[metric] <= bound
+        assert ok, f"{name}, seed {seed}: mean {metric} at 25 s = {mean[metric]:.4f}, bound {bound}"
