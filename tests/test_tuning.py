@@ -95,6 +95,7 @@ def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
     return errors
 
 
+@pytest.mark.slow  # the core gains' FD check runs by default in test_gradients.py
 @pytest.mark.parametrize("plant_name", sorted(PLANTS))
 def test_gradient_matches_finite_differences(plant_name):
     plant, ranges = PLANTS[plant_name]()
@@ -102,6 +103,7 @@ def test_gradient_matches_finite_differences(plant_name):
         check_fd_gradient(plant, ranges)
 
 
+@pytest.mark.slow  # also checked by default in test_gradients.py
 def test_vmap_grad_equals_grad_vmap():
     plant, ranges = analytic()
     free = tuning.DEFAULT_FREE
