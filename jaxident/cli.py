@@ -1,4 +1,4 @@
-"""Command line: ``jaxident reproduce``, ``jaxident tune``, ``jaxident bench``."""
+"""Command line: ``jaxident reproduce`` and ``jaxident tune`` (benchmarks: ``python -m benchmarks.NAME``)."""
 
 from __future__ import annotations
 
