@@ -417,7 +417,7 @@ def _softplus(x):
 
 
 def backlash(delta, beta, width):
-    """Smooth dead zone of ALGORITHM.md §3: δ · w softplus((‖δ‖ − β)/w) / ‖δ‖.
+    """Smooth dead zone of ALGORITHM.md §3: δ/‖δ‖ · w (softplus((‖δ‖ − β)/w) − softplus(−β/w)).
 
     Where β == 0 it is the identity (as ALGORITHM.md states); where δ = 0 it
     returns 0.
@@ -434,7 +434,7 @@ def backlash(delta, beta, width):
     beta, width = _s(beta), _s(width)
     nrm = np.linalg.norm(delta, axis=-1, keepdims=True)
     w = np.where(width > 0.0, width, 1.0)
-    mag = w * _softplus((nrm - beta) / w)
+    mag = w * (_softplus((nrm - beta) / w) - _softplus(-beta / w))
     out = delta * mag / np.where(nrm > 0.0, nrm, 1.0)
     out = np.where(nrm > 0.0, out, 0.0)
     return np.where(beta == 0.0, delta, out)

@@ -1,4 +1,7 @@
-"""Command line: ``jaxident reproduce`` and ``jaxident tune`` (benchmarks: ``python -m benchmarks.NAME``)."""
+"""Command line: ``jaxident reproduce`` and ``jaxident tune``.
+
+Benchmarks run as ``python -m benchmarks.NAME`` from a checkout.
+"""
 
 from __future__ import annotations
 

@@ -131,16 +131,9 @@ _REF_CASES = {
         TrialRanges(),
     ),
 }
-# The backlash law of docs/ALGORITHM.md §3, δ · w softplus((‖δ‖ − β)/w) / ‖δ‖,
-# does not vanish as δ → 0: its magnitude tends to w softplus(−β/w) (1.3e-5 rad
-# for β = 0.01, w = 2e-3), so it jumps at δ = 0. The plant's safe_norm sends
-# ‖δ‖ ≤ 1e-12 to 0, numpy_ref only δ = 0 exactly; at t = 0, δ ~ 1e-17 (rounding
-# of R2ᵀR1 R_rel0ᵀ), so the two apply different torques from the first step and
-# the dead zone lets the difference grow (1e-4 rad in θ_k within 0.7 s). With
-# the reference patched to zero ‖δ‖ ≤ 1e-12 as well they agree to 2e-14.
-_KNOWN_DISCREPANCY = {
-    "rotational_backlash": "backlash law discontinuous at δ = 0 (see the comment above)",
-}
+# The backlash law of docs/ALGORITHM.md §3 is shifted to vanish at δ = 0, so the
+# plant and the reference agree there although they treat ‖δ‖ ~ 1e-17 differently.
+_KNOWN_DISCREPANCY: dict[str, str] = {}
 
 
 def _ref_case_params():
@@ -158,7 +151,7 @@ def test_plant_wrench_matches_reference(seed):
 
     Backlash, rotational and translational Coulomb/viscous friction, a line
     contact, two sensors and sensor biases; the misalignments here are far
-    from the δ → 0 jump of the backlash law (see `_KNOWN_DISCREPANCY`).
+    from the edge of the backlash dead zone.
     """
     plant = AnalyticPlant(
         n_sensors=2,

@@ -153,7 +153,9 @@ class AnalyticPlant:
         if self.backlash > 0:
             mag = safe_norm(delta_r)
             w = self.backlash_width
-            delta_r = unit(delta_r) * w * jax.nn.softplus((mag - self.backlash) / w)
+            # Shifted so that it is zero, and continuous, at δ = 0.
+            edge = jax.nn.softplus((mag - self.backlash) / w) - jax.nn.softplus(-self.backlash / w)
+            delta_r = unit(delta_r) * w * edge
         phi_dot = k @ w_rel
         tau_c = (
             -self.stiffness_r * delta_r
