@@ -243,6 +243,7 @@ def test_noise_and_bias(plant, states):
     assert one.measure(s).f.shape == (1, 3)
 
 
+@pytest.mark.slow  # compiles the vmapped IK on its own (~40 s on 2 cores)
 def test_check_reachable_names_bad_trials(plant, trials):
     far = trials._replace(p_e2=trials.p_e2.at[2].add(jnp.asarray([1.0, 0.0, 0.0])))
     with pytest.raises(ValueError, match=r"trial \(residual\) 2 \("):

@@ -120,6 +120,7 @@ def test_vmap_grad_equals_grad_vmap():
             np.testing.assert_allclose(a[name], b[name], rtol=1e-9, atol=1e-12, err_msg=name)
 
 
+@pytest.mark.slow  # a grad compile of its own (~1 min on 2 cores)
 def test_truncation_at_horizon_is_full_gradient():
     plant, ranges = analytic()
     free = tuning.TUNABLE  # the FD test's problem, so the full gradient is compiled once
