@@ -1,0 +1,168 @@
+"""The MuJoCo-C baselines (benchmarks/mujoco_c.py) identify what the JAX MJX rollout does.
+
+Same trials, same gains, noise off on both sides (σ_f = σ_τ = 0). The JAX
+side is `jaxident.rollout` on `MJXPlant` (float32 MJX); the baselines are
+MuJoCo C (float64) with the NumPy controller of `benchmarks/numpy_ref.py`.
+
+Tolerances. The two plants differ by (i) float32 against float64 and (ii) the
+weld's reference acceleration, which in MuJoCo C carries a J̇·v term that MJX
+omits (tests/test_mjx_plant.py), so the constraint forces of the closed chain,
+and with them the F/T readings, drift apart slowly. Measured on these trials
+(simultaneous scenario, largest difference over both trials and all samples):
+
+  run                         Δf [N]   Δτ [N m]  Δθ_t, Δθ_k [rad]  Δp̂_c [m]  Δ‖p_c − p̂_c‖ [m]
+  0.5 s, settle_steps = 0     4.8e-3   8.9e-4    4.3e-6, 2.7e-6    7.1e-6    1.3e-6
+  1 s, settle_steps = 200     6.2e-3   7.9e-4    7.4e-6, 1.2e-5    2.5e-5    1.9e-6
+
+for forces of 0.7–3.4 N: 0.1–0.3 % of the peak force. The differences grow
+with time (the plants' states drift apart through the closed loop). The
+bounds below hold the 1 s runs with a margin of 3–5×; a disagreement beyond
+them is a bug, not a tolerance to widen. The estimates must also move by
+more than ten times the tolerance, so that the comparison says something
+about the identification.
+"""
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+import dataclasses  # noqa: E402
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import jaxident as ji  # noqa: E402
+from benchmarks import mujoco_c as mc  # noqa: E402
+from jaxident import models, runner  # noqa: E402
+from jaxident.plants.mjx import MJXPlant  # noqa: E402
+from jaxident.trials import TrialRanges  # noqa: E402
+
+_N_TRIALS = 2
+_SEED = 3
+_THETA_TOL = 5e-5  # θ_t, θ_k [rad]
+_PC_TOL = 1e-4  # p̂_c, each coordinate [m]
+_PC_ERR_TOL = 1e-5  # ‖p_c − p̂_c‖ [m]
+_F_TOL = 0.02  # f, each coordinate [N]
+_TAU_TOL = 3e-3  # τ, each coordinate [N m]
+_MIN_CHANGE = 1e-3  # the largest change of θ_t, θ_k or ‖p_c − p̂_c‖ along the run
+
+
+def _plant(settle_steps: int) -> MJXPlant:
+    return MJXPlant.create(sigma_f=0.0, sigma_tau=0.0, settle_steps=settle_steps)
+
+
+def _ranges(plant: MJXPlant) -> TrialRanges:
+    """The ranges of `jaxident.cli.make_plant("mjx", …)`: the plant's nominal grasps."""
+    return TrialRanges(
+        p_e2=tuple(map(float, plant.nominal_p_e2)),
+        R_e2=tuple(map(tuple, plant.nominal_R_e2.tolist())),
+        R_e1=tuple(map(tuple, plant.nominal_R_e1.tolist())),
+        r1_e1=tuple(map(float, plant.nominal_r1_e1)),
+        r2_e2=tuple(map(float, plant.nominal_r2_e2)),
+    )
+
+
+def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
+    """JAX rollout, batch baseline and per-trial baseline on the same trials."""
+    plant = _plant(settle_steps)
+    sc = ji.get_scenario(scenario)
+    trials = ji.sample_trials(
+        _SEED, _N_TRIALS, _ranges(plant), estimate_t=sc.translate, estimate_k=sc.rotate
+    )
+    gains = ji.paper_gains()
+    trace, finite = jax.jit(runner.batched_rollout(plant, sc, ji.Horizon(horizon_s)))(gains, trials)
+    assert np.all(np.asarray(finite))
+    jx = {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
+    q_ik, _ = mc.solve_ik(plant, trials)
+    g, scd = mc.gains_dict(gains), mc.scenario_dict(sc)
+    batch, _, _ = mc.run_batch(mc.BatchPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
+    loop, _, _ = mc.run_loop(mc.LoopPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
+    return {
+        "jax": jx,
+        "batch": batch,
+        "loop": loop,
+        "scenario": sc,
+        "plant": plant,
+        "trials": trials,
+        "q_ik": q_ik,
+    }
+
+
+def _check_against_jax(c: dict, jx: dict, sc) -> dict:
+    worst = {
+        "theta_t": np.abs(c["theta_t"] - jx["theta_t"]).max(),
+        "theta_k": np.abs(c["theta_k"] - jx["theta_k"]).max(),
+        "p_hat": np.abs(c["p_hat"] - jx["p_hat"]).max(),
+        "pc_error": np.abs(c["pc_error"] - jx["pc_error"]).max(),
+        "f": np.abs(c["f"] - jx["f"]).max(),
+        "tau": np.abs(c["tau"] - jx["tau"]).max(),
+    }
+    assert c["theta_t"].shape == jx["theta_t"].shape
+    np.testing.assert_allclose(c["time"], jx["time"], atol=1e-5)  # float32 clock
+    assert worst["theta_t"] < _THETA_TOL, worst
+    assert worst["theta_k"] < _THETA_TOL, worst
+    assert worst["p_hat"] < _PC_TOL, worst
+    assert worst["pc_error"] < _PC_ERR_TOL, worst
+    assert worst["f"] < _F_TOL, worst
+    assert worst["tau"] < _TAU_TOL, worst
+    # The run identifies something: the estimated DOF's angle and p̂_c move.
+    moved = lambda x: np.abs(x - x[:, :1]).max()
+    if sc.translate:
+        assert moved(jx["theta_t"]) > 10 * _THETA_TOL, moved(jx["theta_t"])
+    if sc.rotate:
+        assert moved(jx["theta_k"]) > 10 * _THETA_TOL, moved(jx["theta_k"])
+    assert moved(jx["p_hat"]) > 10 * _PC_TOL, moved(jx["p_hat"])
+    assert max(moved(jx[k]) for k in ("theta_t", "theta_k", "pc_error")) > _MIN_CHANGE
+    return worst
+
+
+@pytest.fixture(scope="module")
+def fast():
+    # settle_steps = 0 keeps the physics out of the reset jit (one compiled
+    # rollout of ~70 s on 2 CPU cores); the slow tests use the default 200.
+    return _run_all(0, "simultaneous", 0.5)
+
+
+def test_batch_baseline_equals_loop_baseline(fast):
+    """mujoco.batch with per-simulation fields is MuJoCo C one trial at a time."""
+    for k in fast["batch"]:
+        np.testing.assert_allclose(fast["batch"][k], fast["loop"][k], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("baseline", ["batch", "loop"])
+def test_baseline_matches_jax_simultaneous(fast, baseline):
+    _check_against_jax(fast[baseline], fast["jax"], fast["scenario"])
+
+
+def test_trial_models_match_trial_mj_model(fast):
+    """The batched construction of the per-trial models is `models.trial_mj_model`."""
+    plant, trials = fast["plant"], fast["trials"]
+    ref = models.trial_mj_model(plant.mj_model, jax.tree_util.tree_map(lambda x: x[1], trials))
+    got = mc.trial_mj_models(plant.mj_model, trials)[1]
+    for name in models.TrialFields._fields:
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), atol=1e-6, err_msg=name)
+
+
+def test_noise_from_numpy_generator(fast):
+    noisy_plant = dataclasses.replace(fast["plant"], sigma_f=0.5, sigma_tau=0.05)
+    trials, q_ik = fast["trials"], fast["q_ik"]
+    quiet = mc.LoopPlant(fast["plant"], trials, q_ik=q_ik)
+    noisy = mc.LoopPlant(noisy_plant, trials, noise_seed=0, q_ik=q_ik)
+    quiet.reset(0)
+    noisy.reset(0)
+    reading = lambda m: np.concatenate([m["f"], m["tau"]], -1)
+    clean = reading(quiet.measure())
+    err = np.stack([reading(noisy.measure()) for _ in range(400)]) - clean
+    assert abs(err[..., :3].std() - 0.5) < 0.05
+    assert abs(err[..., 3:].std() - 0.05) < 0.005
+    assert np.abs(err.mean(0)).max() < 0.1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["translational", "rotational"])
+def test_baselines_match_jax_with_settling(scenario):
+    """The default reset (200 settle steps) and the paper's single-DOF scenarios, 1 s."""
+    run = _run_all(200, scenario, 1.0)
+    for baseline in ("batch", "loop"):
+        _check_against_jax(run[baseline], run["jax"], run["scenario"])
