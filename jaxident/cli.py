@@ -12,6 +12,8 @@ import sys
 import time
 from pathlib import Path
 
+from jaxident.argtypes import positive_float, positive_int
+
 DEFAULT_SCENARIOS = "translational,rotational,simultaneous"
 
 
@@ -36,20 +38,6 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _positive_int(s: str) -> int:
-    v = int(s)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
-    return v
-
-
-def _positive_float(s: str) -> float:
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {s}")
-    return v
-
-
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="jaxident", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -68,7 +56,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--trials",
-        type=_positive_int,
+        type=positive_int,
         default=40,
         help="randomized trials per scenario (default: 40, as in the paper)",
     )
@@ -81,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--horizon",
-        type=_positive_float,
+        type=positive_float,
         default=30.0,
         help="simulated seconds per trial (default: 30)",
     )
@@ -93,7 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--control-hz",
-        type=_positive_float,
+        type=positive_float,
         default=None,
         help="control rate (default: 1000 on the analytic plant, the plant's own default on mjx)",
     )

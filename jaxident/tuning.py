@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from jaxident.argtypes import positive_float, positive_int
 from jaxident.rollout import Horizon, rollout
 from jaxident.scenarios import Scenario, get_scenario
 from jaxident.trials import sample_trials
@@ -718,20 +719,6 @@ def write_report(
 # ----------------------------------------------------------------------------
 
 
-def _pos_int(s: str) -> int:
-    v = int(s)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
-    return v
-
-
-def _pos_float(s: str) -> float:
-    v = float(s)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {s}")
-    return v
-
-
 def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``tune`` to the ``jaxident`` subcommands."""
     d = TuneConfig()
@@ -745,9 +732,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("--plant", choices=["analytic", "mjx"], default=d.plant)
     p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
-    p.add_argument("--steps", type=_pos_int, default=d.steps, help="default: %(default)s")
+    p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
     p.add_argument(
-        "--batch", type=_pos_int, default=d.batch, help="trials per step (default: %(default)s)"
+        "--batch", type=positive_int, default=d.batch, help="trials per step (default: %(default)s)"
     )
     p.add_argument(
         "--free",
@@ -758,25 +745,25 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("tuned"))
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
-        "--horizon", type=_pos_float, default=d.horizon, help="seconds (default: %(default)s)"
+        "--horizon", type=positive_float, default=d.horizon, help="seconds (default: %(default)s)"
     )
-    p.add_argument("--record-hz", type=_pos_float, default=d.record_hz)
-    p.add_argument("--control-hz", type=_pos_float, default=None)
+    p.add_argument("--record-hz", type=positive_float, default=d.record_hz)
+    p.add_argument("--control-hz", type=positive_float, default=None)
     p.add_argument("--sensors", type=int, choices=[1, 2], default=d.sensors)
     p.add_argument("--initial-error", type=float, default=d.initial_error)
-    p.add_argument("--val-every", type=_pos_int, default=d.val_every)
-    p.add_argument("--val-trials", type=_pos_int, default=d.val_trials)
+    p.add_argument("--val-every", type=positive_int, default=d.val_every)
+    p.add_argument("--val-trials", type=positive_int, default=d.val_trials)
     p.add_argument(
         "--patience",
-        type=_pos_int,
+        type=positive_int,
         default=d.patience,
         help="validations without improvement before stopping",
     )
-    p.add_argument("--lr", type=_pos_float, default=d.lr)
-    p.add_argument("--clip", type=_pos_float, default=d.clip)
+    p.add_argument("--lr", type=positive_float, default=d.lr)
+    p.add_argument("--clip", type=positive_float, default=d.clip)
     p.add_argument(
         "--truncate-every",
-        type=_pos_int,
+        type=positive_int,
         default=None,
         help="truncated backprop every K recording periods",
     )
@@ -784,9 +771,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--w-pc", type=float, default=L.w_pc)
     p.add_argument("--time-power", type=float, default=L.time_power)
     p.add_argument("--w-force", type=float, default=L.w_force)
-    p.add_argument("--force-ratio", type=_pos_float, default=L.force_ratio)
+    p.add_argument("--force-ratio", type=positive_float, default=L.force_ratio)
     p.add_argument("--w-qdot", type=float, default=L.w_qdot)
-    p.add_argument("--qdot-ratio", type=_pos_float, default=L.qdot_ratio)
+    p.add_argument("--qdot-ratio", type=positive_float, default=L.qdot_ratio)
     p.set_defaults(func=main)
     return p
 
