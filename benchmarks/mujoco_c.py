@@ -64,18 +64,7 @@ __all__ = [
     "trial_mj_models",
 ]
 
-_REC_KEYS = (
-    "time",
-    "theta_t",
-    "theta_k",
-    "pc_error",
-    "pc_error_perp",
-    "t_hat",
-    "k_hat",
-    "p_hat",
-    "f",
-    "tau",
-)
+_REC_KEYS = nr.RECORD_KEYS
 
 
 # ----------------------------------------------------------------------------

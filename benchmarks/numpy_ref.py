@@ -740,6 +740,21 @@ def _trial_obj(trial):
     return {k: _f64(trial[k]) for k in _OBJ_KEYS}
 
 
+# The fields `closed_loop` records, in order.
+RECORD_KEYS = (
+    "time",
+    "theta_t",
+    "theta_k",
+    "pc_error",
+    "pc_error_perp",
+    "t_hat",
+    "k_hat",
+    "p_hat",
+    "f",
+    "tau",
+)
+
+
 def closed_loop(trial, gains, scenario, config, dt, n_steps, record_every, noise=None):
     """Run the controller on the analytic plant and record the metrics.
 
@@ -776,18 +791,7 @@ def closed_loop(trial, gains, scenario, config, dt, n_steps, record_every, noise
 
     meas = plant_measure(plant, obj, config, zero_noise if noise is None else noise[0])
     ctrl = controller_init(meas, trial["t_hat0_e2"], trial["k_hat0_e2"])
-    keys = (
-        "time",
-        "theta_t",
-        "theta_k",
-        "pc_error",
-        "pc_error_perp",
-        "t_hat",
-        "k_hat",
-        "p_hat",
-        "f",
-        "tau",
-    )
+    keys = RECORD_KEYS
     rec = {k: [] for k in keys}
     for i in range(n_steps):
         if i > 0:
