@@ -131,13 +131,7 @@ def make_plant(name: str, control_hz: float | None, sensors: int):
 
     kw = {} if control_hz is None else {"dt": 1.0 / control_hz}
     plant = MJXPlant.create(n_sensors=sensors, **kw)
-    ranges = TrialRanges(
-        p_e2=tuple(map(float, plant.nominal_p_e2)),
-        R_e2=tuple(map(tuple, plant.nominal_R_e2.tolist())),
-        R_e1=tuple(map(tuple, plant.nominal_R_e1.tolist())),
-        r1_e1=tuple(map(float, plant.nominal_r1_e1)),
-        r2_e2=tuple(map(float, plant.nominal_r2_e2)),
-    )
+    ranges = plant.trial_ranges()
     return plant, ranges
 
 

@@ -54,13 +54,7 @@ def _plant(settle_steps: int) -> MJXPlant:
 
 def _ranges(plant: MJXPlant) -> TrialRanges:
     """The ranges of `jaxident.cli.make_plant("mjx", …)`: the plant's nominal grasps."""
-    return TrialRanges(
-        p_e2=tuple(map(float, plant.nominal_p_e2)),
-        R_e2=tuple(map(tuple, plant.nominal_R_e2.tolist())),
-        R_e1=tuple(map(tuple, plant.nominal_R_e1.tolist())),
-        r1_e1=tuple(map(float, plant.nominal_r1_e1)),
-        r2_e2=tuple(map(float, plant.nominal_r2_e2)),
-    )
+    return plant.trial_ranges()
 
 
 def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:

@@ -181,10 +181,8 @@ def test_import_sets_scheduler_flag_and_big_mjx_batch_runs():
         assert os.environ["XLA_FLAGS"] == {_FLAG!r}, os.environ["XLA_FLAGS"]
         import jax, jax.numpy as jnp, numpy as np
         from jaxident.plants.mjx import MJXPlant
-        from jaxident.trials import TrialRanges
         p = MJXPlant.create(settle_steps=2)
-        r = TrialRanges(p_e2=tuple(p.nominal_p_e2), R_e2=tuple(map(tuple, p.nominal_R_e2)),
-                        R_e1=tuple(map(tuple, p.nominal_R_e1)))
+        r = p.trial_ranges()
         tr = jaxident.sample_trials(0, 256, r)
         def run(t):
             s = p.reset(t)

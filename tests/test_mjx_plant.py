@@ -38,11 +38,7 @@ _N_CONTROL = 500  # × 2 substeps = 1000 physics steps
 
 
 def _ranges() -> TrialRanges:
-    return TrialRanges(
-        p_e2=tuple(MJXPlant.nominal_p_e2),
-        R_e2=tuple(map(tuple, MJXPlant.nominal_R_e2)),
-        R_e1=tuple(map(tuple, MJXPlant.nominal_R_e1)),
-    )
+    return MJXPlant.trial_ranges()
 
 
 def _take(tree, i):
@@ -279,10 +275,9 @@ def test_runs_under_x64_and_in_big_batches():
         import jax, jax.numpy as jnp, numpy as np
         jax.config.update("jax_enable_x64", True)
         from jaxident.plants.mjx import MJXPlant
-        from jaxident.trials import TrialRanges, sample_trials
+        from jaxident.trials import sample_trials
         p = MJXPlant.create(settle_steps=5)
-        r = TrialRanges(p_e2=tuple(p.nominal_p_e2), R_e2=tuple(map(tuple, p.nominal_R_e2)),
-                        R_e1=tuple(map(tuple, p.nominal_R_e1)))
+        r = p.trial_ranges()
         tr = sample_trials(0, 1024, r, dtype=jnp.float64)
         def run(t):
             s = p.reset(t)

@@ -23,11 +23,7 @@ _BATCH = 1024
 
 
 def _ranges() -> TrialRanges:
-    return TrialRanges(
-        p_e2=tuple(MJXPlant.nominal_p_e2),
-        R_e2=tuple(map(tuple, MJXPlant.nominal_R_e2)),
-        R_e1=tuple(map(tuple, MJXPlant.nominal_R_e1)),
-    )
+    return MJXPlant.trial_ranges()
 
 
 def test_model_loads_and_passes_check():

@@ -45,6 +45,7 @@ import numpy as np
 from mujoco import mjx
 
 from jaxident import models
+from jaxident.trials import TrialRanges
 from jaxident.types import Measurement, TrialParams, Truth
 
 Array = jax.Array
@@ -183,6 +184,18 @@ class MJXPlant:
     nominal_R_e1 = np.asarray(_NOMINAL_R_E1)
     nominal_r1_e1 = np.asarray(_NOMINAL_R1_E1)
     nominal_r2_e2 = np.asarray(_NOMINAL_R2_E2)
+
+    @classmethod
+    def trial_ranges(cls, **overrides) -> TrialRanges:
+        """`TrialRanges` around this plant's nominal grasps (reachable by both arms)."""
+        nominal = dict(
+            p_e2=tuple(map(float, cls.nominal_p_e2)),
+            R_e2=tuple(map(tuple, cls.nominal_R_e2.tolist())),
+            R_e1=tuple(map(tuple, cls.nominal_R_e1.tolist())),
+            r1_e1=tuple(map(float, cls.nominal_r1_e1)),
+            r2_e2=tuple(map(float, cls.nominal_r2_e2)),
+        )
+        return TrialRanges(**{**nominal, **overrides})
 
     @classmethod
     def create(
