@@ -5,7 +5,7 @@
 The plant is `jaxident.plants.mjx.MJXPlant` written out for the MuJoCo C
 engine (float64): the same per-trial model (`models.trial_mj_model`), the same
 initial joints (the JAX plant's reset IK, solved once up front, not timed), the
-same settle steps, servo set points q_ref += dt q̇ with ctrl = [q_ref; q̇], the
+same settle steps, servo set points q_ref += dt q̇ with ctrl = [q_ref; ff·q̇], the
 same object friction as velocity-dependent damping updated before every
 physics substep, and the same wrench processing (sensor frame to world, torque
 moved to p_e, payload gravity removed). The controller is
@@ -145,6 +145,7 @@ class _Common:
         self.mids = self.ids.model
         self.dt = float(plant.dt)
         self.substeps = int(plant.substeps)
+        self.ff = float(plant.velocity_feedforward)
         self.n_sensors = int(plant.n_sensors)
         self.sigma_f, self.sigma_tau = float(plant.sigma_f), float(plant.sigma_tau)
         self.gravity = np.asarray(m.opt.gravity, np.float64).copy()
@@ -284,7 +285,7 @@ class LoopPlant(_Common):
 
     def _advance(self, q_ref, qdot, refresh=True):
         m, d = self.m, self.d
-        d.ctrl[:] = np.concatenate([q_ref, qdot])
+        d.ctrl[:] = np.concatenate([q_ref, self.ff * qdot])
         for _ in range(self.substeps):
             m.dof_damping[:] = self.damping(d.qvel)
             mujoco.mj_step(m, d)
@@ -370,7 +371,7 @@ class BatchPlant(_Common):
         self._jac = tuple(jac)
 
     def _advance(self, q_ref, qdot, refresh=True):
-        self.ctrl[:] = np.concatenate([q_ref, qdot], axis=-1)
+        self.ctrl[:] = np.concatenate([q_ref, self.ff * qdot], axis=-1)
         for _ in range(self.substeps):
             self.damp[:] = self.damping(self.qvel)
             self.b.step()

@@ -155,7 +155,7 @@ def test_mjx_matches_mujoco_c(plant, trials, states, step, measure):
     for k in range(_N_CONTROL):
         # The plant's step, written out for MuJoCo C.
         q_ref = q_ref + plant.dt * cmds[k]
-        dc.ctrl[:] = np.concatenate([q_ref, cmds[k]])
+        dc.ctrl[:] = np.concatenate([q_ref, plant.velocity_feedforward * cmds[k]])
         for _ in range(plant.substeps):
             x = dc.qvel[ids.dof_slide] / plant.friction_v_eps
             mc.dof_damping[:] = base_damping

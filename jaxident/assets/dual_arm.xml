@@ -10,7 +10,9 @@
 
   Joint servos: for every arm joint a position actuator (ctrl = the servo
   reference q_ref, which the plant integrates from the commanded joint
-  velocity) and a velocity actuator (ctrl = the commanded joint velocity).
+  velocity) and a velocity actuator, the servo's derivative term (ctrl = the
+  velocity fed forward; the plant sends 0 by default, so it damps the
+  measured velocity only: see jaxident/plants/mjx.py for why).
   The arm links carry gravcomp (a PR2 has a spring counterbalance); the hands
   and the object do not, so the wrist sensors feel their weight.
 

@@ -7,6 +7,18 @@ joint velocities, the object's slide and hinge are real joints, and the
 wrist wrenches come from MuJoCo's force/torque sensors. Every method is pure
 and jit-free; the caller jits and vmaps.
 
+Servos: each arm joint has a position actuator on the set point q_ref,
+which the plant integrates from the commanded joint velocity (as the PR2's
+own controllers do), and a velocity actuator whose control is
+``velocity_feedforward`` × the commanded velocity. The default 0 makes the
+latter the servo's derivative term on the *measured* velocity only
+(derivative on measurement). Feeding the command forward through it (1.0)
+turns a commanded joint velocity into an instantaneous wrench against the
+rigid object, and the paper's torque PI gain (α_τ = 0.5, eq. (17)) then
+closes a sampled loop whose gain α_τ·D (D: the servos' damping seen at the
+wrist) exceeds 1 in some grasps: 4 of the paper's 40 rotational trials
+diverge (docs/ALGORITHM.md §5).
+
 Timing: one control period ``dt`` runs ``substeps`` MJX physics steps of
 ``dt / substeps`` with the servo set points held (zero-order hold). The
 solver runs one Newton iteration (``opt.iterations = 1``): with contacts
@@ -152,6 +164,9 @@ class MJXPlant:
       dt: control period [s].
       substeps: physics steps per control period.
       n_sensors: 1 (surface arm, as in the paper) or 2 (both wrists).
+      velocity_feedforward: fraction of the commanded joint velocity sent to
+        the velocity actuators (0: pure damping on the measured velocity;
+        see the module docstring for why 1 is unstable with the paper's α_τ).
       sigma_f, sigma_tau: white sensor noise [N, N m].
       slide_friction, hinge_friction: Coulomb friction of the object's joints
         [N, N m], smoothed as F tanh(v/ε) (as in the analytic plant).
@@ -168,6 +183,7 @@ class MJXPlant:
     dt: float = 1e-3
     substeps: int = 2
     n_sensors: int = 1
+    velocity_feedforward: float = 0.0
     sigma_f: float = 0.3
     sigma_tau: float = 0.02
     slide_friction: float = 1.0
@@ -240,7 +256,13 @@ class MJXPlant:
                 f"dt = {self.dt} must equal substeps × timestep = "
                 f"{self.substeps} × {self.mj_model.opt.timestep}; build with MJXPlant.create"
             )
-        for name in ("sigma_f", "sigma_tau", "slide_friction", "hinge_friction"):
+        for name in (
+            "sigma_f",
+            "sigma_tau",
+            "slide_friction",
+            "hinge_friction",
+            "velocity_feedforward",
+        ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         object.__setattr__(self, "_ids", _ids(self.mj_model))
@@ -332,7 +354,7 @@ class MJXPlant:
         return d
 
     def _advance(self, m, d, q_ref, qdot):
-        ctrl = jnp.concatenate([q_ref, qdot]).astype(d.ctrl.dtype)
+        ctrl = jnp.concatenate([q_ref, self.velocity_feedforward * qdot]).astype(d.ctrl.dtype)
         d = self._physics(m, d.replace(ctrl=ctrl))
         wrench = self._wrench(m, d)
         return self._kinematics(m, d), wrench
