@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import jax
+import jax.numpy as jnp
 
 from jaxident.geometry import angle, proj, safe_norm
 from jaxident.types import CtrlState, Measurement, Truth
@@ -23,3 +24,17 @@ def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array
         t_hat=t_hat,
         k_hat=k_hat,
     )
+
+
+def limit_margin(q: Array, q_lo: Array, q_hi: Array) -> Array:
+    """Smallest distance to a joint limit as a fraction of that joint's range.
+
+    0.5 at the middle of every range, 0 at a limit, negative beyond it; 0.5
+    when no joint has finite limits (the analytic plant). Not ground truth:
+    a robot knows its joint positions and limits.
+    """
+    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
+    lo = jnp.where(finite, q_lo, -1.0)
+    hi = jnp.where(finite, q_hi, 1.0)
+    m = jnp.minimum(q - lo, hi - q) / (hi - lo)
+    return jnp.min(jnp.where(finite, m, 0.5), initial=0.5)

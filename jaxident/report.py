@@ -50,8 +50,31 @@ def scenario_summary(scenario: Scenario, trace: Trace, finite: np.ndarray, wall_
         "theta_k": _stats(trace.theta_k, at, finite) if scenario.rotate else None,
         "pc_error": _stats(trace.pc_error, at, finite),
         "all_finite": bool(finite.all()),
+        "joint_limits": _limit_stats(trace, finite),
+        "peak_qdot_max": _finite_max(trace.qdot_peak, finite),
+        "peak_force_max": _finite_max(trace.force_peak, finite),
         "wall_s": float(wall_s),
     }
+
+
+# A joint closer to its limit than this fraction of its range counts as a hit
+# (MuJoCo's limit constraint engages at the limit itself).
+LIMIT_HIT_MARGIN = 1e-3
+
+
+def _limit_stats(trace: Trace, finite: np.ndarray) -> dict:
+    """Smallest joint-limit margin per trial, and the trials that reached a limit."""
+    m = np.asarray(trace.limit_margin)[finite].min(-1) if finite.any() else np.zeros(0)
+    idx = np.nonzero(finite)[0]
+    return {
+        "min_margin": float(m.min()) if m.size else None,
+        "hit_trials": [int(i) for i in idx[m < LIMIT_HIT_MARGIN]],
+    }
+
+
+def _finite_max(x, finite: np.ndarray) -> float | None:
+    x = np.asarray(x)[finite]
+    return float(x.max()) if x.size else None
 
 
 def write_summary_json(path: Path, header: dict, scenarios: dict) -> None:
@@ -63,6 +86,14 @@ def _fmt(m: dict | None) -> str:
     return "—" if m is None else f"{m['at_25s']['mean']:.4f} (from {m['initial_mean']:.3f})"
 
 
+def _fmt_limits(j: dict) -> str:
+    if j["min_margin"] is None:
+        return "—"
+    if j["min_margin"] >= 0.5:
+        return "no limits"
+    return f"{j['min_margin']:.3f} ({len(j['hit_trials'])})"
+
+
 def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
     """summary.md: our 25 s means next to the paper's, and the diagnostic pair."""
     lines = [
@@ -72,8 +103,9 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
         f"{header['horizon_s']:g} s at {header['control_hz']:g} Hz. Mean at 25 s "
         "(initial mean in brackets); radians and metres.",
         "",
-        "| scenario | θ_t | paper θ_t | θ_k | paper θ_k | ‖p_c − p̂_c‖ | off-axis part | finite |",
-        "|---|---|---|---|---|---|---|---|",
+        "| scenario | θ_t | paper θ_t | θ_k | paper θ_k | ‖p_c − p̂_c‖ | off-axis part | finite "
+        "| joint-limit margin (hits) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, s in scenarios.items():
         paper = PAPER_AT_25S.get(name, {})
@@ -83,7 +115,8 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
         lines.append(
             f"| {name} | {_fmt(s['theta_t'])} | {pt if pt is not None else '—'} | "
             f"{_fmt(s['theta_k'])} | {pk if pk is not None else '—'} | {_fmt(s['pc_error'])} | "
-            f"{'—' if perp is None else f'{perp:.4f}'} | {'yes' if s['all_finite'] else 'NO'} |"
+            f"{'—' if perp is None else f'{perp:.4f}'} | {'yes' if s['all_finite'] else 'NO'} | "
+            f"{_fmt_limits(s['joint_limits'])} |"
         )
     if "simultaneous" in scenarios and "simultaneous_true_pc" in scenarios:
         a = scenarios["simultaneous"]["theta_t"]

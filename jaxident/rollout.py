@@ -91,7 +91,11 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
             cs = cs._replace(p_hat=plant.truth(ps).p_c)
         cs, qdot = controller.step(gains, cs, meas, scenario, dt)
         ps = plant.step(ps, qdot)
-        peaks = (jnp.max(jnp.linalg.norm(meas.f, axis=-1)), jnp.max(jnp.abs(qdot)))
+        peaks = (
+            jnp.max(jnp.linalg.norm(meas.f, axis=-1)),
+            jnp.max(jnp.abs(qdot)),
+            metrics.limit_margin(meas.q, meas.q_lo, meas.q_hi),
+        )
         return (ps, cs), peaks
 
     def record_period(carry, _):
@@ -100,7 +104,7 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
         truth = plant.truth(ps)
         shown = cs._replace(p_hat=truth.p_c) if scenario.oracle_pc else cs
         err = metrics.errors(truth, shown, meas)
-        carry, (f_peak, qd_peak) = jax.lax.scan(control_step, carry, None, length=per)
+        carry, (f_peak, qd_peak, margin) = jax.lax.scan(control_step, carry, None, length=per)
         sample = Trace(
             time=cs.time,
             theta_t=err["theta_t"],
@@ -114,6 +118,7 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
             tau=meas.tau,
             force_peak=jnp.max(f_peak),
             qdot_peak=jnp.max(qd_peak),
+            limit_margin=jnp.min(margin),
         )
         return carry, sample
 

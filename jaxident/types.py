@@ -148,3 +148,4 @@ class Trace(NamedTuple):
     tau: Array  # shape=(S, 3), measured torque
     force_peak: Array  # shape=(), max ‖f‖ over the samples since the last record
     qdot_peak: Array  # shape=(), max ‖q̇‖_∞ over the samples since the last record
+    limit_margin: Array  # shape=(), min of metrics.limit_margin since the last record
