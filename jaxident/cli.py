@@ -1,4 +1,4 @@
-"""Command line: ``jaxident reproduce`` and ``jaxident tune``.
+"""Command line: ``jaxident reproduce``, ``jaxident tune`` and ``jaxident alpha``.
 
 Benchmarks run as ``python -m benchmarks.NAME`` from a checkout.
 """
@@ -101,9 +101,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default: results)"
     )
-    from jaxident import tuning
+    from jaxident import alpha_study, tuning
 
     tuning.add_parser(sub)
+    alpha_study.add_parser(sub)
     return p
 
 
@@ -136,20 +137,17 @@ def make_plant(name: str, control_hz: float | None, sensors: int):
 
 
 def load_gains(path: Path | None):
-    """Paper gains, overridden by the ``gains`` (or top-level) entries of a JSON file."""
-    import jax.numpy as jnp
-
+    """Paper gains, overridden by the ``tuned``, ``gains`` (or top-level) entries of a JSON file."""
+    from jaxident.tuning import gains_from_json
     from jaxident.types import paper_gains
 
-    g = paper_gains()
     if path is None:
-        return g
+        return paper_gains()
     data = json.loads(Path(path).read_text())
-    values = data.get("tuned", data.get("gains", data))
-    unknown = sorted(set(values) - set(g._fields))
-    if unknown:
-        raise ValueError(f"{path}: unknown gains {unknown}; valid: {', '.join(g._fields)}")
-    return g._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in values.items()})
+    try:
+        return gains_from_json(data.get("tuned", data.get("gains", data)))
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
 
 
 def reproduce(args) -> int:
@@ -237,6 +235,10 @@ def main(argv=None) -> int:
             from jaxident import tuning
 
             return tuning.main(args)
+        if args.command == "alpha":
+            from jaxident import alpha_study
+
+            return alpha_study.main(args)
     except ValueError as e:
         sys.stderr.write(f"jaxident {args.command}: error: {e}\n")
         return 2

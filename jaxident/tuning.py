@@ -282,6 +282,7 @@ class TuneConfig:
     patience: int = 8
     truncate_every: int | None = None
     loss: LossConfig = LossConfig()
+    start_gains: dict | None = None  # gains_json of where to start; None: the paper's
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -430,14 +431,16 @@ def tune(
       plant, ranges: from `jaxident.cli.make_plant`.
       out: output directory (config.json and checkpoint.pkl go there).
       resume: continue from ``out``'s checkpoint (its config must match ``cfg``).
-      start_gains: where to start (default: the paper's gains).
+      start_gains: where to start (default: ``cfg.start_gains``, else the paper's gains).
       log: called with one progress line per step (None: silent).
       stop_after: stop after this step index (for tests of interruption).
     """
     scenario = get_scenario(cfg.scenario)
     horizon = Horizon(seconds=cfg.horizon, record_hz=cfg.record_hz)
     problem = Problem(plant, scenario, horizon, cfg.free, cfg.loss, cfg.truncate_every)
-    fixed = start_gains if start_gains is not None else paper_gains()
+    if start_gains is None:
+        start_gains = gains_from_json(cfg.start_gains) if cfg.start_gains else paper_gains()
+    fixed = start_gains
     opt = optimizer(cfg)
     key = (problem, cfg.lr, cfg.clip)
     if key not in _COMPILED:  # one trace per problem in a process
@@ -460,9 +463,11 @@ def tune(
 
     if state is None:
         u0 = to_unconstrained(fixed, cfg.free)
-        # Penalty thresholds from the starting gains on the validation trials.
+        # Penalty thresholds from the paper's gains on the validation trials
+        # (the allowance is relative to the paper, wherever the run starts).
         big = jnp.asarray(jnp.inf, fixed.alpha.dtype)
-        _, aux0 = eval_fn(u0, fixed, val, Limits(big, big))
+        paper = paper_gains()
+        _, aux0 = eval_fn(to_unconstrained(paper, cfg.free), paper, val, Limits(big, big))
         L = cfg.loss
         limits = Limits(
             jnp.asarray(L.force_limit or L.force_ratio * float(aux0["force_peak"]), big.dtype),
@@ -541,13 +546,22 @@ def tune(
 
 
 # ----------------------------------------------------------------------------
-# Evaluation, report and the α study
+# Evaluation and report
 # ----------------------------------------------------------------------------
 
 
 def gains_json(g: Gains, names: Sequence[str] = TUNABLE) -> dict:
     """JSON-ready values (lists for Q and R) of the named gains."""
     return {n: np.asarray(getattr(g, n), np.float64).tolist() for n in names}
+
+
+def gains_from_json(values: dict) -> Gains:
+    """The paper's gains with the entries of ``values`` (as written by `gains_json`)."""
+    g = paper_gains()
+    unknown = sorted(set(values) - set(g._fields))
+    if unknown:
+        raise ValueError(f"unknown gains {unknown}; valid: {', '.join(g._fields)}")
+    return g._replace(**{k: jnp.asarray(v, getattr(g, k).dtype) for k, v in values.items()})
 
 
 def _at(trace: Trace, field: str, at_s: float) -> float:
@@ -568,34 +582,6 @@ def theta_summary(trace: Trace, scenario: Scenario) -> dict:
     """Mean θ (estimated DOF) and ‖p_c − p̂_c‖ at 10 s and 25 s (last sample if shorter)."""
     fields = ["theta_t"] * scenario.translate + ["theta_k"] * scenario.rotate + ["pc_error"]
     return {f"at_{s}s": {f: _at(trace, f, s) for f in fields} for s in (10, 25)}
-
-
-def alpha_sweep(
-    plant: Any,
-    scenario: Scenario,
-    trials: TrialParams,
-    alphas: Sequence[float] = (0.0, 0.25, 0.5, 0.75, 1.0),
-    gains: Gains | None = None,
-    horizon: Horizon = Horizon(seconds=30.0, record_hz=10.0),
-    loss: LossConfig = LossConfig(),
-) -> dict[float, dict]:
-    """Evaluate a grid of ECTS linking numbers α (forward only).
-
-    Returns:
-      {α: {"error": time-weighted error (the loss without penalties),
-      "theta": `theta_summary`, "force_peak": batch-mean peak ‖f‖}}.
-    """
-    gains = gains if gains is not None else paper_gains()
-    res = {}
-    for a in alphas:
-        g = gains._replace(alpha=jnp.asarray(a, gains.alpha.dtype))
-        tr = evaluate(plant, g, trials, scenario, horizon)
-        res[float(a)] = dict(
-            error=float(np.mean(np.asarray(trial_errors(_to_jax(tr), scenario, loss)))),
-            theta=theta_summary(tr, scenario),
-            force_peak=float(np.mean(np.max(tr.force_peak, -1))),
-        )
-    return res
 
 
 def plot_loss_curve(path: Path, history: list) -> None:
@@ -659,8 +645,11 @@ def write_report(
     out = Path(out)
     scenario = get_scenario(cfg.scenario)
     fixed = res.fixed
-    paper = fixed
+    paper = paper_gains()
     tuned = from_unconstrained(_to_jax(res.best_u), fixed)
+    compared = [("paper", paper), ("tuned", tuned)]
+    if cfg.start_gains:
+        compared.insert(1, ("start", gains_from_json(cfg.start_gains)))
     # Report at ≥ 30 s so the 25 s figure exists; the loss uses the first
     # `cfg.horizon` seconds of the same (causal) rollout.
     long = Horizon(seconds=max(cfg.horizon, 30.0), record_hz=cfg.record_hz)
@@ -673,10 +662,10 @@ def write_report(
         short = jax.tree_util.tree_map(lambda x: jnp.asarray(x[:, :n_loss]), tr)
         return float(batch_loss(short, scenario, cfg.loss, limits)[0])
 
-    result = {"tuned": gains_json(tuned), "paper": gains_json(paper)}
+    result = {name: gains_json(g) for name, g in compared}
     tr_loss, ho_loss, ho_theta, ho_force = {}, {}, {}, {}
     test_traces = {}
-    for name, g in (("paper", paper), ("tuned", tuned)):
+    for name, g in compared:
         tr_loss[name] = loss_of(evaluate(plant, g, train, scenario, long))
         tt = evaluate(plant, g, test, scenario, long)
         test_traces[name] = tt
@@ -745,6 +734,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--out", type=Path, default=Path("tuned"))
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
+        "--start-gains",
+        type=Path,
+        default=None,
+        help="start from these gains (a JSON file such as another run's tuned.json) instead "
+        "of the paper's",
+    )
+    p.add_argument(
         "--horizon", type=positive_float, default=d.horizon, help="seconds (default: %(default)s)"
     )
     p.add_argument("--record-hz", type=positive_float, default=d.record_hz)
@@ -790,7 +786,13 @@ def config_from_args(args) -> TuneConfig:
         w_qdot=args.w_qdot,
         qdot_ratio=args.qdot_ratio,
     )
+    start = None
+    if args.start_gains is not None:
+        from jaxident.cli import load_gains
+
+        start = gains_json(load_gains(args.start_gains))
     return TuneConfig(
+        start_gains=start,
         plant=args.plant,
         scenario=args.scenario,
         steps=args.steps,

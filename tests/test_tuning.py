@@ -237,6 +237,29 @@ def test_resume_with_other_settings_is_refused(tmp_path):
         tuning.tune(_cfg(loss=lw), plant, ranges, out=tmp_path, resume=True, log=None)
     with pytest.raises(ValueError, match=r"free: saved"):
         tuning.tune(_cfg(free=("Q",)), plant, ranges, out=tmp_path, resume=True, log=None)
+    other_start = _cfg(start_gains={"gamma_t": 2000.0})
+    with pytest.raises(ValueError, match=r"start_gains: saved None, now \{'gamma_t': 2000\.0\}"):
+        tuning.tune(other_start, plant, ranges, out=tmp_path, resume=True, log=None)
+
+
+def test_start_gains_file_is_where_the_run_starts(tmp_path):
+    """--start-gains reads a tuned.json; the run starts there (not at the paper's gains)."""
+    from jaxident import cli
+
+    path = tmp_path / "tuned.json"
+    path.write_text(json.dumps({"tuned": {"gamma_t": 2500.0, "Q": (5.0 * np.eye(3)).tolist()}}))
+    args = cli.build_parser().parse_args(["tune", "--start-gains", str(path), "--steps", "1"])
+    cfg = tuning.config_from_args(args)
+    g = tuning.gains_from_json(cfg.start_gains)
+    assert float(g.gamma_t) == 2500.0 and float(g.Q[1, 1]) == 5.0
+    assert float(g.gamma_k) == float(paper_gains().gamma_k)  # not in the file: the paper's
+    plant, ranges = analytic()
+    res = tuning.tune(_cfg(start_gains=cfg.start_gains), plant, ranges, log=None, stop_after=0)
+    assert float(res.fixed.gamma_t) == 2500.0 and float(res.fixed.Q[0, 0]) == 5.0
+    assert abs(float(res.u["gamma_t"]) - np.log(2500.0)) < 2 * _cfg().lr  # one Adam step away
+    path.write_text(json.dumps({"tuned": {"gamma_z": 1.0}}))
+    with pytest.raises(ValueError, match=r"unknown gains \['gamma_z'\]; valid: .*gamma_t"):
+        cli.load_gains(path)
 
 
 def test_nonfinite_step_is_skipped_and_counted():
