@@ -1,0 +1,201 @@
+"""How the ECTS linking number α (eq. (10)) affects identification: ``jaxident alpha``.
+
+The paper fixes α = 0.5 and leaves its effect open. `alpha_sweep` runs the
+same randomized trials at every α of a grid in one vmapped call (α is data:
+one compilation for the whole grid) and reports, per α, the identification
+error at 25 s and the peak joint speed. ``--tuned DIR/tuned.json`` adds the
+α found by gradient (`jaxident tune --free ...,alpha`) as one more point,
+evaluated with the sweep's other gains so that only α differs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxident.argtypes import positive_int
+from jaxident.rollout import Horizon, all_finite, rollout
+from jaxident.scenarios import Scenario, get_scenario
+from jaxident.types import Gains, TrialParams, paper_gains
+
+REPORT_S = 25.0
+
+
+def _tile(tree, n: int):
+    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * n, axis=0), tree)
+
+
+def alpha_sweep(
+    plant: Any,
+    scenario: Scenario,
+    trials: TrialParams,
+    alphas: Sequence[float],
+    gains: Gains | None = None,
+    horizon: Horizon = Horizon(seconds=30.0, record_hz=10.0),
+) -> dict[float, dict]:
+    """Forward rollouts of every trial at every α (one call, α-major batch).
+
+    Args:
+      plant, scenario: as for `jaxident.rollout.rollout`.
+      trials: a batch (leading axis) of B trials, reused for every α.
+      alphas: the grid, values in [0, 1].
+      gains: the other gains (default: the paper's).
+      horizon: static timing; must reach 25 s.
+
+    Returns:
+      {α: {"theta_t"/"theta_k" (estimated DOFs only), "pc_error": mean at 25 s
+      over finite trials, "qdot_peak": mean over trials of the peak ‖q̇‖_∞,
+      "qdot_peak_max", "force_peak": mean peak ‖f‖, "finite": count}}.
+    """
+    alphas = [float(a) for a in alphas]
+    bad = [a for a in alphas if not 0.0 <= a <= 1.0]
+    if bad:
+        raise ValueError(f"α must lie in [0, 1], got {bad}")
+    if horizon.seconds < REPORT_S:
+        raise ValueError(f"the horizon must reach {REPORT_S:g} s, got {horizon.seconds:g} s")
+    gains = gains if gains is not None else paper_gains()
+    B = int(trials.key.shape[0])
+    A = len(alphas)
+    batched = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (A * B,) + x.shape), gains)
+    batched = batched._replace(
+        alpha=jnp.repeat(jnp.asarray(alphas, gains.alpha.dtype), B, total_repeat_length=A * B)
+    )
+
+    def one(g, tr):
+        trace = rollout(plant, g, tr, scenario, horizon)
+        return trace, all_finite(trace)
+
+    trace, finite = jax.jit(jax.vmap(one))(batched, _tile(trials, A))
+    trace = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape((A, B) + x.shape[1:]), trace)
+    finite = np.asarray(finite).reshape(A, B)
+    at = int(min(np.searchsorted(trace.time[0, 0], REPORT_S - 1e-6), trace.time.shape[-1] - 1))
+    fields = ["theta_t"] * scenario.translate + ["theta_k"] * scenario.rotate + ["pc_error"]
+    out = {}
+    for i, a in enumerate(alphas):
+        ok = finite[i]
+        mean = lambda x, ok=ok: float(np.mean(x[ok])) if ok.any() else None
+        qd = np.max(trace.qdot_peak[i], -1)
+        out[a] = {f: mean(getattr(trace, f)[i, :, at]) for f in fields}
+        out[a].update(
+            qdot_peak=mean(qd),
+            qdot_peak_max=float(np.max(qd[ok])) if ok.any() else None,
+            force_peak=mean(np.max(trace.force_peak[i], -1)),
+            finite=int(ok.sum()),
+        )
+    return out
+
+
+def plot(path: Path, scenario: Scenario, sweep: dict, tuned: dict | None, title: str) -> None:
+    """Identification error at 25 s and peak joint speed against α."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = np.asarray(sorted(sweep))
+    fig, (ax0, ax1) = plt.subplots(2, 1, figsize=(6, 5.2), sharex=True)
+    for f, style in (("theta_t", "o-"), ("theta_k", "s-")):
+        if f in sweep[a[0]]:
+            ax0.plot(a, [sweep[x][f] for x in a], style, ms=4, label=f"{f} at 25 s [rad]")
+    ax0.plot(a, [sweep[x]["pc_error"] for x in a], "^-", ms=4, label=r"$\|p_c-\hat p_c\|$ [m]")
+    ax1.plot(a, [sweep[x]["qdot_peak"] for x in a], "k.-", label="mean over trials")
+    ax1.plot(a, [sweep[x]["qdot_peak_max"] for x in a], "k:", label="worst trial")
+    if tuned is not None:
+        ((at, row),) = tuned.items()
+        for ax in (ax0, ax1):
+            ax.axvline(at, color="tab:red", lw=1, label=f"gradient-tuned α = {at:.3f}")
+        for f in ("theta_t", "theta_k", "pc_error"):
+            if f in row:
+                ax0.plot([at], [row[f]], "*", color="tab:red", ms=10)
+        ax1.plot([at], [row["qdot_peak"]], "*", color="tab:red", ms=10)
+    ax0.set_ylabel("error at 25 s")
+    ax0.set_title(title)
+    ax1.set_ylabel(r"peak $\|\dot q\|_\infty$ [rad/s]")
+    ax1.set_xlabel(r"ECTS linking number $\alpha$ (eq. (10))")
+    for ax in (ax0, ax1):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "alpha",
+        help="sweep the ECTS linking number α and plot error and joint speed against it",
+        description=__doc__.splitlines()[0],
+    )
+    p.add_argument("--plant", choices=["analytic", "mjx"], default="mjx")
+    p.add_argument("--scenario", default="simultaneous")
+    p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
+    p.add_argument("--trials", type=positive_int, default=64, help="trials per α")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--horizon", type=float, default=30.0)
+    p.add_argument("--gains", type=Path, default=None, help="other gains (JSON; default paper)")
+    p.add_argument("--tuned", type=Path, default=None, help="tuned.json whose α to add")
+    p.add_argument("--out", type=Path, default=Path("results"))
+    return p
+
+
+def main(args) -> int:
+    from jaxident import validation
+    from jaxident.cli import enable_compilation_cache, load_gains, make_plant
+    from jaxident.trials import sample_trials
+
+    enable_compilation_cache()
+    sc = get_scenario(args.scenario)
+    plant, ranges = make_plant(args.plant, None, 1)
+    gains = load_gains(args.gains)
+    validation.check_gains(gains)
+    trials = sample_trials(
+        args.seed, args.trials, ranges, estimate_t=sc.translate, estimate_k=sc.rotate
+    )
+    validation.check_trials(trials)
+    if args.plant == "mjx":
+        from jaxident.plants.mjx import check_reachable
+
+        check_reachable(plant, trials)
+    alphas = np.linspace(0.0, 1.0, args.points).tolist()
+    tuned_alpha = None
+    if args.tuned is not None:
+        tuned_alpha = float(load_gains(args.tuned).alpha)
+        alphas.append(tuned_alpha)
+    horizon = Horizon(seconds=args.horizon, record_hz=10.0)
+    t0 = time.perf_counter()
+    res = alpha_sweep(plant, sc, trials, alphas, gains, horizon)
+    wall = time.perf_counter() - t0
+    tuned = None
+    if tuned_alpha is not None:
+        grid = {a: r for a, r in res.items() if a in np.linspace(0.0, 1.0, args.points)}
+        tuned = {tuned_alpha: res[tuned_alpha]}
+    else:
+        grid = res
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    payload = dict(
+        plant=args.plant,
+        scenario=sc.name,
+        trials_per_alpha=args.trials,
+        seed=args.seed,
+        horizon_s=args.horizon,
+        wall_s=wall,
+        sweep={f"{a:.6g}": r for a, r in grid.items()},
+        tuned={f"{a:.6g}": r for a, r in (tuned or {}).items()},
+    )
+    (out / "alpha_sweep.json").write_text(json.dumps(payload, indent=2))
+    title = f"{sc.name}, {args.plant} plant, {args.trials} trials per α"
+    plot(out / "alpha_sweep.png", sc, grid, tuned, title)
+    for a, r in sorted(res.items()):
+        vals = "  ".join(f"{k} {v:.4g}" for k, v in r.items() if v is not None)
+        print(f"α {a:.3f}{' (tuned)' if a == tuned_alpha else ''}: {vals}")
+    print(f"{wall:.1f} s; wrote {out}/alpha_sweep.json and {out}/alpha_sweep.png")
+    return 0
