@@ -4,10 +4,10 @@
 
 At small batches a rollout is a chain of 30 000 dependent control steps, so
 its wall time is (kernels per step) × (time per kernel), however few trials
-run. This counts the kernels XLA emits for the innermost loop body (the
-control step: every instruction that launches work, with nested loops
-multiplied by their trip counts) and divides the measured time
-per step by that count. Writes ``results/bench/step_profile_<plant>.json``.
+run. This counts the kernels XLA emits for one recording period (the body of
+the rollout's outer loop: every instruction that launches work, nested loops
+multiplied by their trip counts) per control step, and divides the measured
+time per step by that count. Writes ``results/bench/step_profile_<plant>.json``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,8 @@ _FREE = {
 _COMP = re.compile(r"^\s*(?:ENTRY\s+)?%?([\w.\-]+)\s*\(.*\)\s*->.*\{\s*$")
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=\s*.*?\s([a-z][\w\-]*)\((.*)$")
 _TRIPS = re.compile(r'known_trip_count":\{"n":"(\d+)"')
-_CALLS = re.compile(r"(?:body|condition|to_apply|calls|branch_computations)=\{?%?([\w.\-, %]+)\}?")
+_CALLS = re.compile(r"(?:body|condition|to_apply|calls)=%?([\w.\-]+)")
+_BRANCHES = re.compile(r"branch_computations=\{([^}]*)\}")
 
 
 def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None]:
@@ -60,8 +61,8 @@ def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None]:
 
 
 def _callees(rest: str) -> list[str]:
-    out = []
-    for m in _CALLS.finditer(rest):
+    out = [m.group(1) for m in _CALLS.finditer(rest)]
+    for m in _BRANCHES.finditer(rest):
         out += [c.strip().lstrip("%") for c in m.group(1).split(",") if c.strip()]
     return out
 
@@ -86,40 +87,37 @@ def kernels(comps: dict, name: str) -> int:
     return n
 
 
-def _loop_bodies(comps: dict, name: str) -> list[str]:
-    return [
-        b
-        for op, rest in comps.get(name, [])
-        if op == "while"
-        for b in re.findall(r"body=%?([\w.\-]+)", rest)
-    ]
+def period_body(comps: dict, entry: str, n_periods: int) -> str | None:
+    """The body of the rollout's outer scan: the ENTRY loop that runs ``n_periods`` times.
 
-
-def control_step_body(comps: dict, entry: str) -> str | None:
-    """The body of the rollout's inner scan: a loop inside a loop of the ENTRY computation.
-
-    The rollout scans recording periods (outer loop) of control steps (inner
-    loop); the largest second-level loop body is the control step.
+    One execution of it is one recording period: the record, then the
+    (possibly unrolled) inner scan over its control steps.
     """
-    inner = [b for outer in _loop_bodies(comps, entry) for b in _loop_bodies(comps, outer)]
-    return max(inner, key=lambda b: kernels(comps, b)) if inner else None
+    for op, rest in comps.get(entry, []):
+        if op == "while" and _trips(rest) == n_periods:
+            bodies = re.findall(r"body=%?([\w.\-]+)", rest)
+            if bodies:
+                return bodies[0]
+    return None
 
 
-def profile(plant_name: str, batch: int, horizon_s: float, scenario: str) -> dict:
+def profile(plant_name: str, batch: int, horizon_s: float, scenario: str, unroll: int = 1) -> dict:
     plant, ranges = make_plant(plant_name, None, 1)
-    sc, h = ji.get_scenario(scenario), ji.Horizon(horizon_s)
+    sc, h = ji.get_scenario(scenario), ji.Horizon(horizon_s, unroll=unroll)
     trials = ji.sample_trials(0, batch, ranges)
     fn = runner.batched_rollout(plant, sc, h)
     compiled, t_compile = common.compile_fn(fn, ji.paper_gains(), trials)
     comps, entry = parse_hlo(compiled.as_text())
-    body = control_step_body(comps, entry)
-    k = kernels(comps, body) if body else None
+    n_rec, per = h.layout(plant.dt)
+    body = period_body(comps, entry, n_rec)
+    k = kernels(comps, body) / per if body else None
     t = common.time_call(compiled, ji.paper_gains(), trials)["median_s"]
     n_steps = round(horizon_s / plant.dt)
     us = 1e6 * t / n_steps
     row = dict(
         plant=plant_name,
         batch=batch,
+        unroll=unroll,
         horizon_s=horizon_s,
         compile_s=t_compile,
         us_per_step=us,
@@ -137,10 +135,15 @@ def main(argv=None):
     p.add_argument("--batch", default="40")
     p.add_argument("--horizon", type=float, default=1.0)
     p.add_argument("--scenario", default="simultaneous")
+    p.add_argument("--unroll", default="1", help="inner-scan unroll factors to compare")
     p.add_argument("--out", type=Path, default=Path("results/bench"))
     a = p.parse_args(argv)
-    rows = [profile(a.plant, int(b), a.horizon, a.scenario) for b in a.batch.split(",")]
-    cols = ["batch", "us_per_step", "kernels_per_step", "us_per_kernel", "steps_per_s"]
+    rows = [
+        profile(a.plant, int(b), a.horizon, a.scenario, int(u))
+        for u in a.unroll.split(",")
+        for b in a.batch.split(",")
+    ]
+    cols = ["batch", "unroll", "us_per_step", "kernels_per_step", "us_per_kernel", "steps_per_s"]
     common.print_table(rows, cols)
     common.write_json(
         a.out / f"step_profile_{a.plant}.json", {"env": common.environment(), "rows": rows}

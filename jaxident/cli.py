@@ -176,13 +176,8 @@ def reproduce(args) -> int:
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()
-    for i, sc in enumerate(scenarios, 1):
-        print(
-            f"[{i}/{len(scenarios)}] {sc.name}: {args.trials} trials × {args.horizon:g} s "
-            f"on the {args.plant} plant ...",
-            end="",
-            flush=True,
-        )
+    runs = []
+    for sc in scenarios:
         trials = sample_trials(
             args.seed,
             args.trials,
@@ -196,7 +191,17 @@ def reproduce(args) -> int:
             from jaxident.plants.mjx import check_reachable
 
             check_reachable(plant, trials)
-        trace, finite, wall = runner.run(plant, gains, trials, sc, horizon)
+        runs.append((sc, trials))
+    names = ", ".join(sc.name for sc in scenarios)
+    print(
+        f"{len(scenarios)} scenarios ({names}) × {args.trials} trials × {args.horizon:g} s "
+        f"on the {args.plant} plant, in one batch ...",
+        flush=True,
+    )
+    results, wall = runner.run_scenarios(plant, gains, runs, horizon)
+    header["wall_s"] = float(wall)  # the scenarios ran in one batch: one wall time
+    print(f"  {wall:.1f} s (compilation included)")
+    for sc, (trace, finite) in zip(scenarios, results, strict=True):
         s = report.scenario_summary(sc, trace, finite, wall)
         summaries[sc.name] = s
         at = report.report_index(trace)
@@ -208,15 +213,17 @@ def reproduce(args) -> int:
             "nonfinite_trials": bad,
         }
         report.plot_scenario(out / f"{sc.name}.png", sc, trace, finite)
-        parts = [f" {wall:.1f} s"]
+        parts = [f"  {sc.name}:"]
         for key in ("theta_t", "theta_k", "pc_error"):
             if s[key] is not None:
                 parts.append(f"{key}@25s={s[key]['at_25s']['mean']:.4f}")
+        hits = s["joint_limits"]["hit_trials"]
+        if hits:
+            parts.append(f"joint limit reached in trials {hits}")
         print("  ".join(parts))
         if bad:
             print(f"    WARNING: {len(bad)} trial(s) went non-finite: {bad}", file=sys.stderr)
-        # Keep what is done so far even if a later scenario fails.
-        report.write_summary_json(out / "summary.json", header, summaries)
+    report.write_summary_json(out / "summary.json", header, summaries)
     (out / "summary.md").write_text(report.summary_markdown(header, summaries, extra))
     print(
         f"done in {time.perf_counter() - t_all:.1f} s; wrote {out}/summary.json, "

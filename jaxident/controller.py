@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxident import adaptive, ects, kalman
 from jaxident.geometry import unit
-from jaxident.scenarios import Scenario
+from jaxident.scenarios import Scenario, select
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
 
 Array = jax.Array
@@ -90,18 +90,24 @@ def step(
 
     # Adaptive laws (16), (18) and the integrators, for what is commanded.
     zero3 = jnp.zeros(3, f_e2.dtype)
-    if scenario.translate:
-        new_t = adaptive.adapt(t_hat, v_d, v_f, gains.gamma_t, dt)
-        int_f = adaptive.integrate(state.int_f_e2, t_hat, f_err, dt)
-        v_s = meas.R2 @ v_ref
-    else:
-        new_t, int_f, v_s = t_hat, state.int_f_e2, zero3
-    if scenario.rotate:
-        new_k = adaptive.adapt(k_hat, w_d, w_tau, gains.gamma_k, dt)
-        int_tau = adaptive.integrate(state.int_tau_e2, k_hat, tau_err, dt)
-        w_r = meas.R2 @ w_ref
-    else:
-        new_k, int_tau, w_r = k_hat, state.int_tau_e2, zero3
+    new_t, int_f, v_s = select(
+        scenario.translate,
+        lambda: (
+            adaptive.adapt(t_hat, v_d, v_f, gains.gamma_t, dt),
+            adaptive.integrate(state.int_f_e2, t_hat, f_err, dt),
+            meas.R2 @ v_ref,
+        ),
+        lambda: (t_hat, state.int_f_e2, zero3),
+    )
+    new_k, int_tau, w_r = select(
+        scenario.rotate,
+        lambda: (
+            adaptive.adapt(k_hat, w_d, w_tau, gains.gamma_k, dt),
+            adaptive.integrate(state.int_tau_e2, k_hat, tau_err, dt),
+            meas.R2 @ w_ref,
+        ),
+        lambda: (k_hat, state.int_tau_e2, zero3),
+    )
 
     # ECTS: hold the object (v_a = 0) and realise the relative twist, (10)-(11).
     v_E = jnp.concatenate([jnp.zeros(6, f_e2.dtype), v_s, w_r])

@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxident import controller, metrics
-from jaxident.scenarios import Scenario
+from jaxident.scenarios import Scenario, select
 from jaxident.types import Gains, Trace, TrialParams
 from jaxident.validation import check_rates
 
@@ -25,10 +25,15 @@ class Horizon:
       record_hz: rate of the recorded trace (≤ the control rate); one sample
         is taken at the start of each recording period, so samples sit at
         t = 0, 1/record_hz, …, seconds − 1/record_hz.
+      unroll: unroll factor of the inner scan over the control steps of one
+        recording period (`jax.lax.scan`'s ``unroll``). Values do not change;
+        a larger factor means fewer loop iterations (on GPUs each costs a
+        host round trip) and a longer compile.
     """
 
     seconds: float = 30.0
     record_hz: float = 100.0
+    unroll: int = 1
 
     def layout(self, dt: float) -> tuple[int, int]:
         """(number of recorded samples, control steps per sample)."""
@@ -87,8 +92,8 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
     def control_step(carry, _):
         ps, cs = carry
         meas = plant.measure(ps)
-        if scenario.oracle_pc:  # diagnostic: hand the true joint location over
-            cs = cs._replace(p_hat=plant.truth(ps).p_c)
+        # Diagnostic: hand the true joint location over.
+        cs = select(scenario.oracle_pc, lambda: cs._replace(p_hat=plant.truth(ps).p_c), lambda: cs)
         cs, qdot = controller.step(gains, cs, meas, scenario, dt)
         ps = plant.step(ps, qdot)
         peaks = (
@@ -102,9 +107,11 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
         ps, cs = carry
         meas = plant.measure(ps)
         truth = plant.truth(ps)
-        shown = cs._replace(p_hat=truth.p_c) if scenario.oracle_pc else cs
+        shown = select(scenario.oracle_pc, lambda: cs._replace(p_hat=truth.p_c), lambda: cs)
         err = metrics.errors(truth, shown, meas)
-        carry, (f_peak, qd_peak, margin) = jax.lax.scan(control_step, carry, None, length=per)
+        carry, (f_peak, qd_peak, margin) = jax.lax.scan(
+            control_step, carry, None, length=per, unroll=horizon.unroll
+        )
         sample = Trace(
             time=cs.time,
             theta_t=err["theta_t"],

@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from jaxident.rollout import Horizon, all_finite, rollout
-from jaxident.scenarios import Scenario
+from jaxident.scenarios import Scenario, ScenarioData
 from jaxident.types import Gains, Trace, TrialParams
 
 
@@ -38,6 +39,19 @@ def shard_trials(trials: TrialParams, mesh: Mesh) -> TrialParams:
 
 
 _COMPILED: dict = {}
+
+
+def compiled_mixed_batch(plant: Any, horizon: Horizon) -> Callable:
+    """``jit(f(gains, trials, scenario_data))``, vmapped over trials and their scenarios."""
+    key = (plant, "mixed", horizon)
+    if key not in _COMPILED:
+
+        def one(gains: Gains, trial: TrialParams, scenario: ScenarioData):
+            trace = rollout(plant, gains, trial, scenario, horizon)
+            return trace, all_finite(trace)
+
+        _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=(None, 0, 0)))
+    return _COMPILED[key]
 
 
 def compiled_batch(plant: Any, scenario: Scenario, horizon: Horizon) -> Callable:
@@ -79,28 +93,70 @@ def run(
       The trace as NumPy arrays (trials × samples × …), the per-trial
       ``all_finite`` flags, and the wall time in seconds (compilation included).
     """
+    fn = compiled_batch(plant, scenario, horizon)
+    trace, finite, wall = _call_in_chunks(lambda block: fn(gains, block), trials, devices, chunk)
+    return trace, finite, wall
+
+
+def _call_in_chunks(call, batch, devices, chunk):
+    """``call`` on fixed-shape blocks of ``chunk`` × devices rows of ``batch`` (padded)."""
     if chunk <= 0:
         raise ValueError(f"chunk must be a positive number of trials, got {chunk}")
-    fn = compiled_batch(plant, scenario, horizon)
     devices = jax.devices() if devices is None else list(devices)
     mesh = trial_mesh(devices) if len(devices) > 1 else None
-    n = jax.tree_util.tree_leaves(trials)[0].shape[0]
+    n = jax.tree_util.tree_leaves(batch)[0].shape[0]
     per_call = chunk * len(devices)
     t0 = time.perf_counter()
     traces, flags = [], []
     for start in range(0, n, per_call):
         idx = np.minimum(np.arange(start, start + per_call), n - 1)
-        block = _take(trials, idx)
+        block = _take(batch, idx)
         if mesh is not None:
             block = shard_trials(block, mesh)
         elif devices:
             block = jax.device_put(block, devices[0])
-        trace, finite = fn(gains, block)
+        trace, finite = call(block)
         keep = min(per_call, n - start)
         traces.append(jax.tree_util.tree_map(lambda x, k=keep: np.asarray(x)[:k], trace))
         flags.append(np.asarray(finite)[:keep])
     trace = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *traces)
     return trace, np.concatenate(flags), time.perf_counter() - t0
+
+
+def run_scenarios(
+    plant: Any,
+    gains: Gains,
+    runs: Sequence[tuple[Scenario, TrialParams]],
+    horizon: Horizon = Horizon(),
+    devices=None,
+    chunk: int | None = None,
+) -> tuple[list[tuple[Trace, np.ndarray]], float]:
+    """Several scenarios' trials in one batch: one compilation, one pass over time.
+
+    The scenarios become per-trial data (`ScenarioData`), so at small batches,
+    where a rollout's wall time is its number of sequential steps, the
+    experiments cost about as much as one. Same chunking as `run`, with
+    ``chunk`` defaulting to ``DEFAULT_CHUNK`` × the number of scenarios; a
+    trial's result agrees with `run`'s to float32 rounding (another batch
+    shape), not bit for bit.
+
+    Returns:
+      [(trace, all_finite) per scenario, in order], and the wall time [s].
+    """
+    counts = [int(jax.tree_util.tree_leaves(t)[0].shape[0]) for _, t in runs]
+    trials = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[t for _, t in runs])
+    data = ScenarioData.stack([sc for sc, _ in runs], counts)
+    fn = compiled_mixed_batch(plant, horizon)
+    chunk = DEFAULT_CHUNK * len(runs) if chunk is None else chunk
+    trace, finite, wall = _call_in_chunks(
+        lambda block: fn(gains, *block), (trials, data), devices, chunk
+    )
+    bounds = np.cumsum([0] + counts)
+    out = [
+        (jax.tree_util.tree_map(lambda x, a=a, b=b: x[a:b], trace), finite[a:b])
+        for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+    ]
+    return out, wall
 
 
 def run_chunked(

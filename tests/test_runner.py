@@ -94,3 +94,39 @@ def test_sharded_over_four_host_devices_matches_one_device():
         [sys.executable, "-c", _SHARDED], env=env, capture_output=True, text=True, timeout=600
     )
     assert out.returncode == 0 and "OK" in out.stdout, out.stderr[-3000:]
+
+
+# One batch of mixed scenarios has another shape than each scenario's own
+# batch: float32 rounding over 1000 steps, ~1e-6 in angles and metres; the
+# wrench is a stiff spring on those positions (K_t = 5000 N/m), so ~1e-7 m
+# of rounding reads as ~5e-4 N.
+MIXED_ATOL = 1e-5
+MIXED_WRENCH_ATOL = {"f": 2e-3, "tau": 5e-4}  # N, N m
+
+
+def test_scenarios_in_one_batch_match_separate_runs():
+    """The data path (jnp.where on per-trial flags) equals each scenario's static path."""
+    h = ji.Horizon(1.0)
+    runs = []
+    for name in ("translational", "rotational", "simultaneous", "simultaneous_true_pc"):
+        sc = ji.get_scenario(name)
+        runs.append((sc, ji.sample_trials(4, 3, estimate_t=sc.translate, estimate_k=sc.rotate)))
+    mixed, _ = runner.run_scenarios(_PLANT, ji.paper_gains(), runs, h, chunk=5)
+    for (sc, trials), (trace, finite) in zip(runs, mixed, strict=True):
+        alone, ok, _ = runner.run(_PLANT, ji.paper_gains(), trials, sc, h, chunk=3)
+        assert finite.all() and ok.all()
+        for field in ("theta_t", "theta_k", "pc_error", "p_hat", "t_hat", "k_hat", "f", "tau"):
+            np.testing.assert_allclose(
+                getattr(trace, field),
+                getattr(alone, field),
+                0,
+                MIXED_WRENCH_ATOL.get(field, MIXED_ATOL),
+                err_msg=field,
+            )
+        # What a scenario does not estimate stays put (the oracle hands over p_c).
+        if not sc.translate:
+            assert np.ptp(trace.theta_t, axis=1).max() < 1e-6
+        if not sc.rotate:
+            assert np.ptp(trace.theta_k, axis=1).max() < 1e-6
+        if sc.oracle_pc:
+            assert trace.pc_error.max() < 1e-6

@@ -17,7 +17,7 @@ turns a commanded joint velocity into an instantaneous wrench against the
 rigid object, and the paper's torque PI gain (α_τ = 0.5, eq. (17)) then
 closes a sampled loop whose gain α_τ·D (D: the servos' damping seen at the
 wrist) exceeds 1 in some grasps: 4 of the paper's 40 rotational trials
-diverge (docs/ALGORITHM.md §5).
+diverge (docs/ALGORITHM.md §4).
 
 Timing: one control period ``dt`` runs ``substeps`` MJX physics steps of
 ``dt / substeps`` with the servo set points held (zero-order hold). The
