@@ -148,22 +148,14 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def main(args) -> int:
     from jaxident import validation
-    from jaxident.cli import enable_compilation_cache, load_gains, make_plant
-    from jaxident.trials import sample_trials
+    from jaxident.cli import checked_trials, enable_compilation_cache, load_gains, make_plant
 
     enable_compilation_cache()
     sc = get_scenario(args.scenario)
     plant, ranges = make_plant(args.plant, None, 1)
     gains = load_gains(args.gains)
     validation.check_gains(gains)
-    trials = sample_trials(
-        args.seed, args.trials, ranges, estimate_t=sc.translate, estimate_k=sc.rotate
-    )
-    validation.check_trials(trials)
-    if args.plant == "mjx":
-        from jaxident.plants.mjx import check_reachable
-
-        check_reachable(plant, trials)
+    trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
     alphas = np.linspace(0.0, 1.0, args.points).tolist()
     tuned_alpha = None
     if args.tuned is not None:

@@ -136,6 +136,22 @@ def make_plant(name: str, control_hz: float | None, sensors: int):
     return plant, ranges
 
 
+def checked_trials(plant, ranges, scenario, seed: int, n: int, initial_error: float = 0.15):
+    """A scenario's randomized trials, validated (and, on the MJX plant, reachable)."""
+    from jaxident import validation
+    from jaxident.trials import sample_trials
+
+    trials = sample_trials(
+        seed, n, ranges, initial_error, estimate_t=scenario.translate, estimate_k=scenario.rotate
+    )
+    validation.check_trials(trials)
+    if hasattr(plant, "solve_ik"):
+        from jaxident.plants.mjx import check_reachable
+
+        check_reachable(plant, trials)
+    return trials
+
+
 def load_gains(path: Path | None):
     """Paper gains, overridden by the ``tuned``, ``gains`` (or top-level) entries of a JSON file."""
     from jaxident.tuning import gains_from_json
@@ -155,7 +171,6 @@ def reproduce(args) -> int:
 
     from jaxident import report, runner, validation
     from jaxident.rollout import Horizon
-    from jaxident.trials import sample_trials
 
     enable_compilation_cache()
     scenarios = _scenario_list(args.scenarios)
@@ -176,22 +191,10 @@ def reproduce(args) -> int:
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()
-    runs = []
-    for sc in scenarios:
-        trials = sample_trials(
-            args.seed,
-            args.trials,
-            ranges,
-            args.initial_error,
-            estimate_t=sc.translate,
-            estimate_k=sc.rotate,
-        )
-        validation.check_trials(trials)
-        if args.plant == "mjx":
-            from jaxident.plants.mjx import check_reachable
-
-            check_reachable(plant, trials)
-        runs.append((sc, trials))
+    runs = [
+        (sc, checked_trials(plant, ranges, sc, args.seed, args.trials, args.initial_error))
+        for sc in scenarios
+    ]
     names = ", ".join(sc.name for sc in scenarios)
     print(
         f"{len(scenarios)} scenarios ({names}) × {args.trials} trials × {args.horizon:g} s "

@@ -52,3 +52,19 @@ def test_sweep_rejects_alpha_outside_unit_interval_and_short_horizons():
         alpha_study.alpha_sweep(plant, sc, trials, [0.5, 1.5], horizon=HORIZON)
     with pytest.raises(ValueError, match="must reach 25 s"):
         alpha_study.alpha_sweep(plant, sc, trials, [0.5], horizon=Horizon(2.0))
+
+
+def test_cli_writes_sweep_with_tuned_alpha(tmp_path):
+    import json
+
+    from jaxident import cli
+
+    tuned = tmp_path / "tuned.json"
+    tuned.write_text(json.dumps({"tuned": {"alpha": 0.3}}))
+    argv = ["alpha", "--plant", "analytic", "--points", "3", "--trials", "2"]
+    argv += ["--horizon", "25.5", "--tuned", str(tuned), "--out", str(tmp_path)]
+    assert cli.main(argv) == 0
+    out = json.loads((tmp_path / "alpha_sweep.json").read_text())
+    assert list(out["sweep"]) == ["0", "0.5", "1"] and list(out["tuned"]) == ["0.3"]
+    assert out["sweep"]["0.5"]["finite"] == 2 and "theta_t" in out["tuned"]["0.3"]
+    assert (tmp_path / "alpha_sweep.png").stat().st_size > 0
