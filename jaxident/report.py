@@ -128,9 +128,8 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
                 "",
                 f"θ_t at 25 s is {a['at_25s']['mean']:.4f} rad with the filter's p̂_c and "
                 f"{b['at_25s']['mean']:.4f} rad when the true p_c is handed to the controller "
-                "(diagnostic only). The gap is the disturbance (19), ṽ = −S(p̃_c) ω_r: with "
-                "the paper's Q the filter converges only as fast as the constraint forces "
-                "excite it.",
+                "(diagnostic only). The gap is the disturbance (19), ṽ = −S(p̃_c) ω_r: "
+                "the filter's p̂_c converges only as fast as the constraint forces excite it.",
             ]
     bad = {n: e["nonfinite_trials"] for n, e in extra.items() if e.get("nonfinite_trials")}
     if bad:
