@@ -104,6 +104,7 @@ def _call_in_chunks(call, batch, devices, chunk):
         raise ValueError(f"chunk must be a positive number of trials, got {chunk}")
     devices = jax.devices() if devices is None else list(devices)
     mesh = trial_mesh(devices) if len(devices) > 1 else None
+    batch = jax.device_get(batch)  # cut blocks on the host: no per-leaf gather to compile
     n = jax.tree_util.tree_leaves(batch)[0].shape[0]
     per_call = chunk * len(devices)
     t0 = time.perf_counter()

@@ -7,6 +7,7 @@ whichever batch it is drawn in.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 
 import jax
@@ -14,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxident.geometry import rotate_towards, so3_exp, unit
+from jaxident.scenarios import select
 from jaxident.types import EstimatorInit, ObjectParams, TrialParams
 
 Array = jax.Array
@@ -98,11 +100,12 @@ def sample_trial(
     k = k * jnp.where(jax.random.bernoulli(ks[3]), 1.0, -1.0).astype(dtype)
 
     def tilt(kk, axis, on):
-        if not on or initial_error == 0.0:
+        if initial_error == 0.0:
             return axis
-        return rotate_towards(
+        tilted = lambda: rotate_towards(
             axis, _random_perpendicular(kk, axis), jnp.asarray(initial_error, dtype)
         )
+        return select(on, tilted, lambda: axis)
 
     obj = ObjectParams(
         r1_e1=_tilted(ks[4], as_arr(ranges.r1_e1), ranges.offset_tilt, ranges.offset_scale),
@@ -158,9 +161,21 @@ def sample_trials(
         raise ValueError(f"number of trials must be positive, got {n}")
     if not (0.0 <= ranges.k_tilt < math.pi / 2):
         raise ValueError("k_tilt must be in [0, pi/2): t and k must not be collinear")
-    base = jax.random.PRNGKey(seed)
-    keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.arange(start, start + n))
-    with jax.default_matmul_precision("highest"):  # no TF32 rotations on GPUs
-        return jax.vmap(
-            lambda k: sample_trial(k, ranges, initial_error, estimate_t, estimate_k, dtype)
-        )(keys)
+    draw = _sampler(ranges, float(initial_error), dtype)
+    flags = jnp.asarray(bool(estimate_t)), jnp.asarray(bool(estimate_k))
+    return draw(jax.random.PRNGKey(seed), jnp.arange(start, start + n), *flags)
+
+
+@functools.lru_cache(maxsize=64)
+def _sampler(ranges: TrialRanges, initial_error: float, dtype):
+    """``jit(draw(base_key, indices, estimate_t, estimate_k))``: one compilation per
+    ranges (the flags are data, so every scenario shares it), not one per op."""
+
+    def draw(base, indices, estimate_t, estimate_k):
+        one = lambda i: sample_trial(
+            jax.random.fold_in(base, i), ranges, initial_error, estimate_t, estimate_k, dtype
+        )
+        with jax.default_matmul_precision("highest"):  # no TF32 rotations on GPUs
+            return jax.vmap(one)(indices)
+
+    return jax.jit(draw)
