@@ -26,9 +26,9 @@ class Horizon:
         is taken at the start of each recording period, so samples sit at
         t = 0, 1/record_hz, …, seconds − 1/record_hz.
       unroll: unroll factor of the inner scan over the control steps of one
-        recording period (`jax.lax.scan`'s ``unroll``). Values do not change;
-        a larger factor means fewer loop iterations (on GPUs each costs a
-        host round trip) and a longer compile.
+        recording period (`jax.lax.scan`'s ``unroll``): fewer loop iterations,
+        a longer compile, the same values. On the analytic plant 10 was
+        slower than 1 on CPU and GPU (benchmarks/README.md).
     """
 
     seconds: float = 30.0

@@ -7,7 +7,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
@@ -94,8 +93,7 @@ def run(
       ``all_finite`` flags, and the wall time in seconds (compilation included).
     """
     fn = compiled_batch(plant, scenario, horizon)
-    trace, finite, wall = _call_in_chunks(lambda block: fn(gains, block), trials, devices, chunk)
-    return trace, finite, wall
+    return _call_in_chunks(lambda block: fn(gains, block), trials, devices, chunk)
 
 
 def _call_in_chunks(call, batch, devices, chunk):
@@ -145,7 +143,8 @@ def run_scenarios(
       [(trace, all_finite) per scenario, in order], and the wall time [s].
     """
     counts = [int(jax.tree_util.tree_leaves(t)[0].shape[0]) for _, t in runs]
-    trials = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[t for _, t in runs])
+    host = [jax.device_get(t) for _, t in runs]
+    trials = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *host)
     data = ScenarioData.stack([sc for sc, _ in runs], counts)
     fn = compiled_mixed_batch(plant, horizon)
     chunk = DEFAULT_CHUNK * len(runs) if chunk is None else chunk
