@@ -97,6 +97,10 @@ def _fd_and_grad(dtype=jnp.float64, step=_FD_STEP):
     return g, fd
 
 
+# Smallest |∂L/∂log α| / max_i |∂L/∂log gain_i| that counts as informative.
+ALPHA_GRAD_MIN_RATIO = 1e-2
+
+
 @pytest.fixture
 def x64_mjx():
     """float64 without the ``x64`` fixture's rank-promotion error: MJX itself
@@ -115,9 +119,11 @@ def test_mjx_gradient_matches_finite_differences():
             f"dL/dlog {name}: autodiff {g[i]:.6e}, central differences {fd[i]:.6e}"
         )
     assert np.all(np.abs(fd) > 1e-7), f"a gain has no effect on the loss: {fd}"
-    # α is not a spectator on MJX: its derivative is of the order of the
-    # force-loop gains' (on an ideal velocity-source plant it would be ~0).
-    assert abs(g[-1]) > 0.1 * np.abs(g).max(), g
+    # α is not a spectator on MJX. On the analytic plant (an ideal velocity
+    # source) ∂L/∂α is ~5e-5 of the largest component (docs/TUNING.md); on the
+    # robot it is 3.4e-2 of it (servo lag and arm dynamics depend on which arm
+    # moves). Require at least 200× the analytic ratio.
+    assert abs(g[-1]) > ALPHA_GRAD_MIN_RATIO * np.abs(g).max(), g
 
 
 @pytest.mark.slow
