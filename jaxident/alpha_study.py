@@ -22,15 +22,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxident.argtypes import positive_int
+from jaxident.report import REPORT_TIME_S, report_index
 from jaxident.rollout import Horizon, all_finite, rollout
 from jaxident.scenarios import Scenario, get_scenario
 from jaxident.types import Gains, TrialParams, paper_gains
 
-REPORT_S = 25.0
-
 
 def _tile(tree, n: int):
-    return jax.tree_util.tree_map(lambda x: jnp.concatenate([x] * n, axis=0), tree)
+    """``n`` copies of a batch along its leading axis (on the host: no eager ops)."""
+    return jax.tree_util.tree_map(lambda x: np.concatenate([x] * n, axis=0), jax.device_get(tree))
 
 
 def alpha_sweep(
@@ -59,8 +59,8 @@ def alpha_sweep(
     bad = [a for a in alphas if not 0.0 <= a <= 1.0]
     if bad:
         raise ValueError(f"α must lie in [0, 1], got {bad}")
-    if horizon.seconds < REPORT_S:
-        raise ValueError(f"the horizon must reach {REPORT_S:g} s, got {horizon.seconds:g} s")
+    if horizon.seconds < REPORT_TIME_S:
+        raise ValueError(f"the horizon must reach {REPORT_TIME_S:g} s, got {horizon.seconds:g} s")
     gains = gains if gains is not None else paper_gains()
     B = int(trials.key.shape[0])
     A = len(alphas)
@@ -76,7 +76,7 @@ def alpha_sweep(
     trace, finite = jax.jit(jax.vmap(one))(batched, _tile(trials, A))
     trace = jax.tree_util.tree_map(lambda x: np.asarray(x).reshape((A, B) + x.shape[1:]), trace)
     finite = np.asarray(finite).reshape(A, B)
-    at = int(min(np.searchsorted(trace.time[0, 0], REPORT_S - 1e-6), trace.time.shape[-1] - 1))
+    at = report_index(trace)
     fields = ["theta_t"] * scenario.translate + ["theta_k"] * scenario.rotate + ["pc_error"]
     out = {}
     for i, a in enumerate(alphas):
@@ -156,21 +156,15 @@ def main(args) -> int:
     gains = load_gains(args.gains)
     validation.check_gains(gains)
     trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
-    alphas = np.linspace(0.0, 1.0, args.points).tolist()
-    tuned_alpha = None
-    if args.tuned is not None:
-        tuned_alpha = float(load_gains(args.tuned).alpha)
-        alphas.append(tuned_alpha)
+    grid_alphas = np.linspace(0.0, 1.0, args.points).tolist()
+    tuned_alpha = float(load_gains(args.tuned).alpha) if args.tuned is not None else None
+    alphas = grid_alphas + ([tuned_alpha] if tuned_alpha is not None else [])
     horizon = Horizon(seconds=args.horizon, record_hz=10.0)
     t0 = time.perf_counter()
     res = alpha_sweep(plant, sc, trials, alphas, gains, horizon)
     wall = time.perf_counter() - t0
-    tuned = None
-    if tuned_alpha is not None:
-        grid = {a: r for a, r in res.items() if a in np.linspace(0.0, 1.0, args.points)}
-        tuned = {tuned_alpha: res[tuned_alpha]}
-    else:
-        grid = res
+    grid = {a: res[a] for a in grid_alphas}
+    tuned = {tuned_alpha: res[tuned_alpha]} if tuned_alpha is not None else None
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     payload = dict(

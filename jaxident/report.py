@@ -21,8 +21,12 @@ REPORT_TIME_S = 25.0
 
 
 def report_index(trace: Trace, at_s: float = REPORT_TIME_S) -> int:
-    """Index of the sample at ``at_s`` seconds (the last one if the run is shorter)."""
-    times = np.asarray(trace.time)[0]
+    """Index of the sample at ``at_s`` seconds (the last one if the run is shorter).
+
+    ``trace.time`` may have any leading (trial, …) axes; all share one clock.
+    """
+    t = np.asarray(trace.time)
+    times = t.reshape(-1, t.shape[-1])[0]
     return int(min(np.searchsorted(times, at_s - 1e-6), times.shape[0] - 1))
 
 

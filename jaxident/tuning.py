@@ -30,6 +30,7 @@ import numpy as np
 import optax
 
 from jaxident.argtypes import positive_float, positive_int
+from jaxident.report import report_index
 from jaxident.rollout import Horizon, rollout
 from jaxident.scenarios import Scenario, get_scenario
 from jaxident.trials import sample_trials
@@ -565,8 +566,7 @@ def gains_from_json(values: dict) -> Gains:
 
 
 def _at(trace: Trace, field: str, at_s: float) -> float:
-    t = np.asarray(trace.time)[0]
-    i = int(min(np.searchsorted(t, at_s - 1e-6), t.shape[0] - 1))
+    i = report_index(trace, at_s)
     return float(np.mean(np.asarray(getattr(trace, field))[:, i]))
 
 
