@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import jax
 
-from jaxident.geometry import proj, unit
+from jaxident.geometry import reject, unit
 
 Array = jax.Array
 
@@ -20,14 +20,14 @@ def pi_feedback(error: Array, integral: Array, kp: Array, ki: Array) -> Array:
 
 def reference(axis_hat: Array, speed: Array, feedback: Array) -> Array:
     """Reference  â s − P̄(â) feedback, eqs. (14) and (17)."""
-    return axis_hat * speed - proj(axis_hat) @ feedback
+    return axis_hat * speed - reject(axis_hat, feedback)
 
 
 def adapt(axis_hat: Array, speed: Array, feedback: Array, gain: Array, dt) -> Array:
     """One Euler step of â̇ = −γ s P̄(â) feedback, eqs. (16) and (18), renormalised."""
-    return unit(axis_hat - dt * gain * speed * (proj(axis_hat) @ feedback))
+    return unit(axis_hat - dt * gain * speed * reject(axis_hat, feedback))
 
 
 def integrate(integral: Array, axis_hat: Array, error: Array, dt) -> Array:
     """∫ P̄(â) e dτ advanced by one step, eqs. (15) and (17)."""
-    return integral + dt * (proj(axis_hat) @ error)
+    return integral + dt * reject(axis_hat, error)

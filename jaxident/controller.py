@@ -12,6 +12,7 @@ import jax.numpy as jnp
 from jaxident import adaptive, ects, kalman
 from jaxident.geometry import unit
 from jaxident.scenarios import Scenario, select
+from jaxident.smallmat import matmul as mm
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
 
 Array = jax.Array
@@ -74,12 +75,12 @@ def step(
     # Surface-sensor wrench in {h_e2}; the torque explained by (9) at the
     # current joint estimate is removed (docs/ALGORITHM.md §2.4).
     R2T = meas.R2.T
-    f_e2 = R2T @ meas.f[0]
-    tau_e2 = R2T @ meas.tau[0]
+    f_e2 = mm(R2T, meas.f[0])
+    tau_e2 = mm(R2T, meas.tau[0])
     t_hat, k_hat = state.t_hat_e2, state.k_hat_e2
     n_hat = unit(jnp.cross(t_hat, k_hat))
     f_err = f_e2 - gains.f_d * n_hat
-    r2_hat_e2 = R2T @ (p_hat - meas.p2)
+    r2_hat_e2 = mm(R2T, p_hat - meas.p2)
     tau_err = tau_e2 - jnp.cross(r2_hat_e2, f_e2)
 
     # PI loops and references, eqs. (14), (15), (17).
@@ -95,7 +96,7 @@ def step(
         lambda: (
             adaptive.adapt(t_hat, v_d, v_f, gains.gamma_t, dt),
             adaptive.integrate(state.int_f_e2, t_hat, f_err, dt),
-            meas.R2 @ v_ref,
+            mm(meas.R2, v_ref),
         ),
         lambda: (t_hat, state.int_f_e2, zero3),
     )
@@ -104,7 +105,7 @@ def step(
         lambda: (
             adaptive.adapt(k_hat, w_d, w_tau, gains.gamma_k, dt),
             adaptive.integrate(state.int_tau_e2, k_hat, tau_err, dt),
-            meas.R2 @ w_ref,
+            mm(meas.R2, w_ref),
         ),
         lambda: (k_hat, state.int_tau_e2, zero3),
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxident import smallmat
 from jaxident.geometry import skew
 
 Array = jax.Array
@@ -31,8 +32,19 @@ def twist_transform(r1: Array, r2: Array) -> Array:
 
 
 def ects_jacobian(alpha: Array, r1: Array, r2: Array, J: Array) -> Array:
-    """J_E = L(α) W J, eq. (11). J is diag{J1, J2}, (12, n)."""
-    return linking_matrix(alpha) @ twist_transform(r1, r2) @ J
+    """J_E = L(α) W J, eq. (11). J is diag{J1, J2}, (12, n).
+
+    Computed by blocks rather than as two 12 × 12 products: W_i J_i keeps the
+    angular rows and turns the linear ones into J_v − S(r_i) J_ω (columns
+    crossed with r_i), and L(α) mixes the two arms' rows.
+    """
+
+    def at_joint(J_i, r):  # W_i J_i, (6, n)
+        J_v, J_w = J_i[:3], J_i[3:]
+        return jnp.concatenate([J_v + jnp.cross(J_w.T, r).T, J_w])
+
+    A, B = at_joint(J[:6], r1), at_joint(J[6:], r2)
+    return jnp.concatenate([alpha * A + (1.0 - alpha) * B, B - A])
 
 
 def joint_limit_distance(q: Array, q_lo: Array, q_hi: Array) -> Array:
@@ -56,10 +68,12 @@ def dls_step(J_E: Array, v_E: Array, damping: Array, xi: Array) -> Array:
     Returns:
       (n,) joint velocities.
     """
-    JJt = J_E @ J_E.T
+    JJt = smallmat.gram(J_E)
     eye = jnp.eye(J_E.shape[0], dtype=J_E.dtype)
-    qd_task = J_E.T @ jnp.linalg.solve(JJt + damping * eye, v_E)
-    null = xi - J_E.T @ jnp.linalg.solve(JJt + NULL_SPACE_EPS * eye, J_E @ xi)
+    JT = J_E.T
+    qd_task = smallmat.matmul(JT, smallmat.spd_solve(JJt + damping * eye, v_E))
+    null_rhs = smallmat.matmul(J_E, xi)
+    null = xi - smallmat.matmul(JT, smallmat.spd_solve(JJt + NULL_SPACE_EPS * eye, null_rhs))
     return qd_task + null
 
 

@@ -32,6 +32,11 @@ def proj(a: Array) -> Array:
     return jnp.eye(3, dtype=a.dtype) - a[..., :, None] * a[..., None, :]
 
 
+def reject(a: Array, x: Array) -> Array:
+    """P̄(a) x = x − a (a·x), without forming the matrix P̄(a)."""
+    return x - a * jnp.sum(a * x, -1, keepdims=True)
+
+
 def safe_norm(x: Array, axis: int = -1, keepdims: bool = False) -> Array:
     """Euclidean norm whose gradient is finite (zero) at x = 0."""
     sq = jnp.sum(x * x, axis=axis, keepdims=keepdims)
@@ -66,8 +71,10 @@ def so3_exp(w: Array) -> Array:
     th = jnp.sqrt(th2s)
     a = jnp.where(small, 1.0 - th2 / 6.0, jnp.sin(th) / th)
     b = jnp.where(small, 0.5 - th2 / 24.0, (1.0 - jnp.cos(th)) / th2s)
+    # S(w)² = w wᵀ − ‖w‖² I, without a 3 × 3 product.
     K = skew(w)
-    return jnp.eye(3, dtype=w.dtype) + a * K + b * (K @ K)
+    K2 = w[..., :, None] * w[..., None, :] - th2 * jnp.eye(3, dtype=w.dtype)
+    return jnp.eye(3, dtype=w.dtype) + a * K + b * K2
 
 
 def rotate_towards(a: Array, b: Array, angle_rad: Array) -> Array:

@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import block_diag
 
+from jaxident import smallmat
 from jaxident.geometry import skew
 
 Array = jax.Array
@@ -33,9 +34,8 @@ def observation_model(f: Array, tau: Array, p_s: Array) -> tuple[Array, Array]:
     Returns:
       y: (3S,), C: (3S, 3).
     """
-    Sf = skew(f)
-    y = tau - jnp.einsum("sij,sj->si", Sf, p_s)
-    return y.reshape(-1), (-Sf).reshape(-1, 3)
+    y = tau - jnp.cross(f, p_s)  # τ − S(f) p_s
+    return y.reshape(-1), (-skew(f)).reshape(-1, 3)
 
 
 def riccati_rhs(P: Array, A: Array, C: Array, Q: Array, R: Array) -> Array:
@@ -45,8 +45,9 @@ def riccati_rhs(P: Array, A: Array, C: Array, Q: Array, R: Array) -> Array:
 
 def predict(p_hat: Array, P: Array, A: Array, b: Array, R: Array, dt) -> tuple[Array, Array]:
     """Propagate p̂ by ṗ = A p + b and P by A P + P Aᵀ + R over dt (first order)."""
+    mm = smallmat.matmul
     Phi = jnp.eye(3, dtype=P.dtype) + dt * A
-    return p_hat + dt * (A @ p_hat + b), Phi @ P @ Phi.T + dt * R
+    return p_hat + dt * (mm(A, p_hat) + b), mm(mm(Phi, P), Phi.T) + dt * R
 
 
 def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
@@ -55,12 +56,14 @@ def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     The continuous gain K = P Cᵀ Q⁻¹ integrated over dt is the discrete
     Kalman gain with observation covariance Q/dt; the Joseph form keeps P SPD.
     """
+    mm = smallmat.matmul
     Qd = Q_blk / dt
-    S = C @ P_pred @ C.T + Qd
-    K = jnp.linalg.solve(S, C @ P_pred).T  # P Cᵀ S⁻¹ (S and P symmetric)
-    p_new = p_pred + K @ (y - C @ p_pred)
-    IKC = jnp.eye(3, dtype=P_pred.dtype) - K @ C
-    P_new = IKC @ P_pred @ IKC.T + K @ Qd @ K.T
+    CP = mm(C, P_pred)
+    S = mm(CP, C.T) + Qd
+    K = smallmat.spd_solve(S, CP).T  # P Cᵀ S⁻¹ (S and P symmetric)
+    p_new = p_pred + mm(K, y - mm(C, p_pred))
+    IKC = jnp.eye(3, dtype=P_pred.dtype) - mm(K, C)
+    P_new = mm(mm(IKC, P_pred), IKC.T) + mm(mm(K, Qd), K.T)
     return p_new, 0.5 * (P_new + P_new.T)
 
 

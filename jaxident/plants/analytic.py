@@ -15,7 +15,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxident.geometry import proj, safe_norm, so3_exp, unit
+from jaxident.geometry import reject, safe_norm, so3_exp, unit
+from jaxident.smallmat import matmul as mm
 from jaxident.types import Measurement, ObjectParams, TrialParams, Truth
 
 Array = jax.Array
@@ -110,9 +111,9 @@ class AnalyticPlant:
         dt = self.dt
         return state._replace(
             p1=state.p1 + dt * qdot[0:3],
-            R1=so3_exp(dt * qdot[3:6]) @ state.R1,
+            R1=mm(so3_exp(dt * qdot[3:6]), state.R1),
             p2=state.p2 + dt * qdot[6:9],
-            R2=so3_exp(dt * qdot[9:12]) @ state.R2,
+            R2=mm(so3_exp(dt * qdot[9:12]), state.R2),
             v=qdot,
             step=state.step + 1,
         )
@@ -120,52 +121,53 @@ class AnalyticPlant:
     def truth(self, state: AnalyticState) -> Truth:
         """World-frame joint location and DOF."""
         return Truth(
-            p_c=state.p1 + state.R1 @ state.obj.r1_e1,
-            t=state.R2 @ state.obj.t_e2,
-            k=state.R2 @ state.obj.k_e2,
+            p_c=state.p1 + mm(state.R1, state.obj.r1_e1),
+            t=mm(state.R2, state.obj.t_e2),
+            k=mm(state.R2, state.obj.k_e2),
         )
 
     def wrench(self, state: AnalyticState) -> tuple[Array, Array]:
         """Noise-free wrist wrenches (rows: surface, rod), world frame."""
         obj = state.obj
         v1, v2 = state.v[:6], state.v[6:]
-        x1 = state.p1 + state.R1 @ obj.r1_e1
+        x1 = state.p1 + mm(state.R1, obj.r1_e1)
         R2T = state.R2.T
-        x = R2T @ (x1 - state.p2)
-        xdot = R2T @ (
-            v1[:3] + jnp.cross(v1[3:], x1 - state.p1) - v2[:3] - jnp.cross(v2[3:], x1 - state.p2)
+        x = mm(R2T, x1 - state.p2)
+        xdot = mm(
+            R2T,
+            v1[:3] + jnp.cross(v1[3:], x1 - state.p1) - v2[:3] - jnp.cross(v2[3:], x1 - state.p2),
         )
-        w_rel = R2T @ (v1[3:] - v2[3:])
+        w_rel = mm(R2T, v1[3:] - v2[3:])
         t, k = obj.t_e2, obj.k_e2
 
         # Translational constraint and friction along t.
-        delta_t = proj(t) @ (x - obj.r2_e2)
-        s_dot = t @ xdot
+        delta_t = reject(t, x - obj.r2_e2)
+        s_dot = jnp.sum(t * xdot)
         f_e2 = (
             -self.stiffness_t * delta_t
-            - self.damping_t * (proj(t) @ xdot)
+            - self.damping_t * reject(t, xdot)
             - (self.friction_t * jnp.tanh(s_dot / self.friction_v_eps) + self.viscous_t * s_dot) * t
         )
 
         # Rotational constraint: E k must stay k; backlash is a soft dead zone.
-        E = (R2T @ state.R1) @ state.R_rel0.T
-        delta_r = jnp.cross(k, E @ k)
+        E = mm(mm(R2T, state.R1), state.R_rel0.T)
+        delta_r = jnp.cross(k, mm(E, k))
         if self.backlash > 0:
             mag = safe_norm(delta_r)
             w = self.backlash_width
             # Shifted so that it is zero, and continuous, at δ = 0.
             edge = jax.nn.softplus((mag - self.backlash) / w) - jax.nn.softplus(-self.backlash / w)
             delta_r = unit(delta_r) * w * edge
-        phi_dot = k @ w_rel
+        phi_dot = jnp.sum(k * w_rel)
         tau_c = (
             -self.stiffness_r * delta_r
-            - self.damping_r * (proj(k) @ w_rel)
+            - self.damping_r * reject(k, w_rel)
             - (self.friction_r * jnp.tanh(phi_dot / self.friction_w_eps) + self.viscous_r * phi_dot)
             * k
         )
 
-        f2 = state.R2 @ f_e2
-        tau_c_w = state.R2 @ tau_c
+        f2 = mm(state.R2, f_e2)
+        tau_c_w = mm(state.R2, tau_c)
         lever = self.line_offset * unit(state.p1 - x1)
         tau2 = jnp.cross(x1 - state.p2 + lever, f2) + tau_c_w
         tau1 = jnp.cross(x1 - state.p1 + lever, -f2) - tau_c_w
