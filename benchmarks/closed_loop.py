@@ -19,7 +19,14 @@ from jaxident import runner
 from jaxident.cli import make_plant
 
 
-def bench(plant_name: str, batches: list[int], horizon_s: float, scenario: str, repeats: int):
+def bench(
+    plant_name: str,
+    batches: list[int],
+    horizon_s: float,
+    scenario: str,
+    repeats: int,
+    compile_only: bool = False,
+):
     plant, ranges = make_plant(plant_name, None, 1)
     sc = ji.get_scenario(scenario)
     h = ji.Horizon(horizon_s)
@@ -31,6 +38,10 @@ def bench(plant_name: str, batches: list[int], horizon_s: float, scenario: str, 
         trials = ji.sample_trials(0, b, ranges)
         try:
             compiled, t_compile = common.compile_fn(fn, gains, trials)
+            if compile_only:
+                rows.append({"plant": plant_name, "batch": b, "compile_s": t_compile})
+                print(f"batch {b}: compiled in {t_compile:.1f} s")
+                continue
             timing = common.time_call(compiled, gains, trials, repeats=repeats)
         except Exception as e:  # out of memory at large batches
             print(f"batch {b}: failed ({type(e).__name__}: {str(e)[:120]})")
@@ -63,8 +74,19 @@ def main(argv=None):
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--out", type=Path, default=Path("results/bench"))
+    p.add_argument(
+        "--compile-only",
+        action="store_true",
+        help="compile into the persistent cache and stop (run one process per batch "
+        "size in parallel, then time them all with the cache warm)",
+    )
     a = p.parse_args(argv)
-    rows = bench(a.plant, [int(x) for x in a.batch.split(",")], a.horizon, a.scenario, a.repeats)
+    batches = [int(x) for x in a.batch.split(",")]
+    rows = bench(a.plant, batches, a.horizon, a.scenario, a.repeats, a.compile_only)
+    if a.compile_only:
+        name = f"compile_{a.plant}_{'_'.join(map(str, batches))}.json"
+        common.write_json(a.out / name, {"env": common.environment(), "rows": rows})
+        return rows
     common.print_table(rows, ["batch", "compile_s", "run_s", "steps_per_s", "trial_sim_s_per_s"])
     env = common.environment()
     common.write_json(a.out / f"closed_loop_{a.plant}.json", {"env": env, "rows": rows})

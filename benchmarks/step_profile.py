@@ -13,6 +13,7 @@ time per step by that count. Writes ``results/bench/step_profile_<plant>.json``.
 from __future__ import annotations
 
 import argparse
+import collections
 import re
 from pathlib import Path
 
@@ -38,6 +39,7 @@ _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=\s*.*?\s([a-z][\w\-]*)\((.*)
 _TRIPS = re.compile(r'known_trip_count":\{"n":"(\d+)"')
 _CALLS = re.compile(r"(?:body|condition|to_apply|calls)=%?([\w.\-]+)")
 _BRANCHES = re.compile(r"branch_computations=\{([^}]*)\}")
+_KIND = re.compile(r'(?:custom_call_target="([^"]+)"|kind=(k\w+)|"kind":"(__\w+)")')
 
 
 def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None]:
@@ -72,19 +74,33 @@ def _trips(rest: str) -> int:
     return int(m.group(1)) if m else 1
 
 
-def kernels(comps: dict, name: str) -> int:
-    """Kernel launches of one execution of a computation (loops × their known trip counts)."""
-    n = 0
+def kernel_kinds(comps: dict, name: str) -> collections.Counter:
+    """Kernel launches of one execution of a computation, by kind.
+
+    Loops count × their known trip counts. A kind is the opcode, with a
+    fusion's kind (kLoop, kInput, ..., or a Triton GEMM's backend kind) or a
+    custom call's target (cuBLAS GEMM, cuSOLVER) after a colon.
+    """
+    n = collections.Counter()
     for op, rest in comps.get(name, []):
         if op in _FREE:
             continue
         if op == "while":
-            n += _trips(rest) * sum(kernels(comps, c) for c in _callees(rest))
+            for c in _callees(rest):
+                for k, v in kernel_kinds(comps, c).items():
+                    n[k] += _trips(rest) * v
         elif op in ("conditional", "call"):
-            n += sum(kernels(comps, c) for c in _callees(rest))
+            for c in _callees(rest):
+                n.update(kernel_kinds(comps, c))
         else:
-            n += 1  # fusion, custom-call (cuBLAS, solver), copy, dot, …
+            m = [g for g in (_KIND.search(rest) or re.match("", "")).groups() if g]
+            n[f"{op}:{m[0]}" if m else op] += 1
     return n
+
+
+def kernels(comps: dict, name: str) -> int:
+    """Kernel launches of one execution of a computation (loops × their known trip counts)."""
+    return sum(kernel_kinds(comps, name).values())
 
 
 def period_body(comps: dict, entry: str, n_periods: int) -> str | None:
@@ -110,7 +126,8 @@ def profile(plant_name: str, batch: int, horizon_s: float, scenario: str, unroll
     comps, entry = parse_hlo(compiled.as_text())
     n_rec, per = h.layout(plant.dt)
     body = period_body(comps, entry, n_rec)
-    k = kernels(comps, body) / per if body else None
+    kinds = kernel_kinds(comps, body) if body else collections.Counter()
+    k = sum(kinds.values()) / per if body else None
     t = common.time_call(compiled, ji.paper_gains(), trials)["median_s"]
     n_steps = round(horizon_s / plant.dt)
     us = 1e6 * t / n_steps
@@ -124,6 +141,7 @@ def profile(plant_name: str, batch: int, horizon_s: float, scenario: str, unroll
         kernels_per_step=k,
         us_per_kernel=us / k if k else None,
         steps_per_s=batch * n_steps / t,
+        kernels_by_kind={kind: n / per for kind, n in kinds.most_common()},
     )
     print(row)
     return row
