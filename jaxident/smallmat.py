@@ -21,11 +21,21 @@ Array = jax.Array
 PIVOT_FLOOR = 1e-12
 
 
+def unstack(x: Array, axis: int = 0) -> list[Array]:
+    """The slices of x along an axis, by one split: its transpose is one concatenate.
+
+    (Indexing x[i] one index at a time transposes to one zero-padded full-size
+    cotangent per index, which made reverse mode several times slower.)
+    """
+    return [jnp.squeeze(p, axis) for p in jnp.split(x, x.shape[axis], axis)]
+
+
 def matmul(A: Array, B: Array) -> Array:
     """A @ B for small A (m, k) and B (k, n) or (k,), as a sum of k outer products."""
+    cols, rows = unstack(A, 1), unstack(B, 0)
     if B.ndim == 1:
-        return sum(A[:, i] * B[i] for i in range(A.shape[1]))
-    return sum(A[:, i, None] * B[None, i, :] for i in range(A.shape[1]))
+        return sum(c * r for c, r in zip(cols, rows, strict=True))
+    return sum(c[:, None] * r[None, :] for c, r in zip(cols, rows, strict=True))
 
 
 def gram(A: Array) -> Array:
@@ -36,20 +46,22 @@ def gram(A: Array) -> Array:
 def _cholesky(A: Array) -> tuple[list, list]:
     """Lower Cholesky factor of A as nested lists of scalars, and 1 / its pivots."""
     n = A.shape[0]
+    a = [unstack(row) for row in unstack(A)]
     L = [[None] * n for _ in range(n)]
     inv_d = [None] * n
     for j in range(n):
-        s = A[j, j] - sum(L[j][k] * L[j][k] for k in range(j))
-        floor = PIVOT_FLOOR * jnp.abs(A[j, j]) + jnp.finfo(A.dtype).tiny
+        s = a[j][j] - sum(L[j][k] * L[j][k] for k in range(j))
+        floor = PIVOT_FLOOR * jnp.abs(a[j][j]) + jnp.finfo(A.dtype).tiny
         inv_d[j] = jax.lax.rsqrt(jnp.maximum(s, floor))
         for i in range(j + 1, n):
-            L[i][j] = (A[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv_d[j]
+            L[i][j] = (a[i][j] - sum(L[i][k] * L[j][k] for k in range(j))) * inv_d[j]
     return L, inv_d
 
 
 def _substitute(L: list, inv_d: list, b: Array) -> Array:
     """(L Lᵀ)⁻¹ b by forward and back substitution; b (n,) or (n, m)."""
     n = len(inv_d)
+    b = unstack(b)
     y = [None] * n
     for i in range(n):  # L y = b
         y[i] = (b[i] - sum(L[i][k] * y[k] for k in range(i))) * inv_d[i]
@@ -83,4 +95,4 @@ def _spd_solve_jvp(primals, tangents):
     return x, _substitute(L, inv_d, db - matmul(dA, x))
 
 
-__all__ = ["PIVOT_FLOOR", "gram", "matmul", "spd_solve"]
+__all__ = ["PIVOT_FLOOR", "gram", "matmul", "spd_solve", "unstack"]
