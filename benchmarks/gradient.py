@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxident as ji
-from benchmarks import common
+from benchmarks import common, step_profile
 from jaxident.cli import make_plant
 
 
@@ -34,6 +34,8 @@ def bench(plant_name: str, batch: int, horizon_s: float, scenario: str, repeats:
         loss = make_loss(plant, sc, h, checkpoint)
         fwd, c_fwd = common.compile_fn(loss, gains, trials)
         bwd, c_bwd = common.compile_fn(jax.value_and_grad(loss), gains, trials)
+        n_steps = round(horizon_s / plant.dt)
+        k_f, k_b = (_kernels_per_step(c, n_steps) for c in (fwd, bwd))
         t_f = common.time_call(fwd, gains, trials, repeats=repeats)["median_s"]
         t_b = common.time_call(bwd, gains, trials, repeats=repeats)["median_s"]
         rows.append(
@@ -47,12 +49,22 @@ def bench(plant_name: str, batch: int, horizon_s: float, scenario: str, repeats:
                 "fwd_s": t_f,
                 "fwd_bwd_s": t_b,
                 "ratio": t_b / t_f,
+                "kernels_per_step_fwd": sum(k_f.values()),
+                "kernels_per_step_fwd_bwd": sum(k_b.values()),
+                "kernels_by_kind_fwd_bwd": k_b,
                 "fwd_bytes": common.compiled_memory_bytes(fwd),
                 "fwd_bwd_bytes": common.compiled_memory_bytes(bwd),
             }
         )
         print(rows[-1])
     return rows
+
+
+def _kernels_per_step(compiled, n_steps: int) -> dict:
+    """Kernel launches of a whole call by kind (optimized HLO), per control step."""
+    comps, entry = step_profile.parse_hlo(compiled.as_text())
+    kinds = step_profile.kernel_kinds(comps, entry)
+    return {k: round(v / n_steps, 2) for k, v in kinds.most_common()}
 
 
 def main(argv=None):
@@ -65,7 +77,8 @@ def main(argv=None):
     p.add_argument("--out", type=Path, default=Path("results/bench"))
     a = p.parse_args(argv)
     rows = bench(a.plant, a.batch, a.horizon, a.scenario, a.repeats)
-    common.print_table(rows, ["checkpoint", "fwd_s", "fwd_bwd_s", "ratio", "fwd_bwd_bytes"])
+    cols = ["checkpoint", "fwd_s", "fwd_bwd_s", "ratio", "fwd_bwd_bytes"]
+    common.print_table(rows, cols + ["kernels_per_step_fwd", "kernels_per_step_fwd_bwd"])
     common.write_json(
         a.out / f"gradient_{a.plant}.json", {"env": common.environment(), "rows": rows}
     )
