@@ -98,11 +98,6 @@ def kernel_kinds(comps: dict, name: str) -> collections.Counter:
     return n
 
 
-def kernels(comps: dict, name: str) -> int:
-    """Kernel launches of one execution of a computation (loops × their known trip counts)."""
-    return sum(kernel_kinds(comps, name).values())
-
-
 def period_body(comps: dict, entry: str, n_periods: int) -> str | None:
     """The body of the rollout's outer scan: the ENTRY loop that runs ``n_periods`` times.
 

@@ -14,6 +14,7 @@ from jax.scipy.linalg import block_diag
 
 from jaxident import smallmat
 from jaxident.geometry import skew
+from jaxident.smallmat import matmul as mm
 
 Array = jax.Array
 
@@ -45,7 +46,6 @@ def riccati_rhs(P: Array, A: Array, C: Array, Q: Array, R: Array) -> Array:
 
 def predict(p_hat: Array, P: Array, A: Array, b: Array, R: Array, dt) -> tuple[Array, Array]:
     """Propagate p̂ by ṗ = A p + b and P by A P + P Aᵀ + R over dt (first order)."""
-    mm = smallmat.matmul
     Phi = jnp.eye(3, dtype=P.dtype) + dt * A
     return p_hat + dt * (mm(A, p_hat) + b), mm(mm(Phi, P), Phi.T) + dt * R
 
@@ -56,7 +56,6 @@ def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     The continuous gain K = P Cᵀ Q⁻¹ integrated over dt is the discrete
     Kalman gain with observation covariance Q/dt; the Joseph form keeps P SPD.
     """
-    mm = smallmat.matmul
     Qd = Q_blk / dt
     CP = mm(C, P_pred)
     S = mm(CP, C.T) + Qd
