@@ -49,16 +49,16 @@ def rollout(
     trial: TrialParams,
     scenario: Scenario,
     horizon: Horizon = Horizon(),
-    checkpoint: bool = True,
+    checkpoint: str = "period",
     truncate_every: int | None = None,
 ) -> Trace:
     """Run the closed loop measure → controller → plant for one trial.
 
     Each control step: the plant is measured, the errors of the current
     estimates are recorded (at the start of each recording period), the
-    controller advances, and the plant executes q̇. Memory for reverse mode
-    grows with the number of recorded samples only: each recording period is
-    a `jax.checkpoint`-ed inner scan.
+    controller advances, and the plant executes q̇. With the default
+    checkpointing, memory for reverse mode grows with the number of recorded
+    samples only: each recording period is a `jax.checkpoint`-ed inner scan.
 
     Args:
       plant: an object with ``reset``, ``measure``, ``step``, ``truth``, ``dt``.
@@ -66,7 +66,15 @@ def rollout(
       trial: one trial (unbatched; vmap this function for batches).
       scenario: static scenario configuration.
       horizon: static timing.
-      checkpoint: rematerialise each recording period in reverse mode.
+      checkpoint: what reverse mode recomputes instead of storing.
+        ``"period"`` (default): each recording period is rematerialised, so
+        only its intermediates are held at a time. ``"step"``: in addition,
+        each control step is rematerialised inside its period, so the
+        backward pass stores only the carry of each step, not every
+        intermediate (faster on a GPU at large batches, slower at small
+        ones and on a CPU; benchmarks/README.md). ``"none"``: store
+        everything (memory grows with the whole horizon). Forward values
+        are the same.
       truncate_every: truncated backpropagation: if set to K, the carry is
         passed through `jax.lax.stop_gradient` at the start of every K-th
         recording period (0, K, 2K, …), so a gradient reaches back at most K
@@ -83,7 +91,12 @@ def rollout(
         return _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
 
 
+CHECKPOINTS = ("period", "step", "none")
+
+
 def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every) -> Trace:
+    if checkpoint not in CHECKPOINTS:
+        raise ValueError(f"checkpoint must be one of {CHECKPOINTS}, got {checkpoint!r}")
     dt = plant.dt
     n_rec, per = horizon.layout(dt)
     plant_state = plant.reset(trial)
@@ -102,6 +115,9 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
             metrics.limit_margin(meas.q, meas.q_lo, meas.q_hi),
         )
         return (ps, cs), peaks
+
+    if checkpoint == "step":
+        control_step = jax.checkpoint(control_step, prevent_cse=False)
 
     def record_period(carry, _):
         ps, cs = carry
@@ -129,7 +145,7 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
         )
         return carry, sample
 
-    body = jax.checkpoint(record_period) if checkpoint else record_period
+    body = record_period if checkpoint == "none" else jax.checkpoint(record_period)
     if truncate_every is None:
         _, trace = jax.lax.scan(body, (plant_state, ctrl_state), None, length=n_rec)
         return trace

@@ -31,7 +31,7 @@ import optax
 
 from jaxident.argtypes import positive_float, positive_int
 from jaxident.report import report_index
-from jaxident.rollout import Horizon, rollout
+from jaxident.rollout import CHECKPOINTS, Horizon, rollout
 from jaxident.scenarios import Scenario, get_scenario
 from jaxident.trials import sample_trials
 from jaxident.types import Gains, Trace, TrialParams, paper_gains
@@ -211,6 +211,7 @@ class Problem:
     free: tuple[str, ...]
     loss: LossConfig = LossConfig()
     truncate_every: int | None = None
+    checkpoint: str = "period"
 
 
 def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
@@ -221,6 +222,7 @@ def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
         tr,
         problem.scenario,
         problem.horizon,
+        checkpoint=problem.checkpoint,
         truncate_every=problem.truncate_every,
     )
     return jax.vmap(fn)(trials)
@@ -243,6 +245,7 @@ def trial_loss(u: dict[str, Array], fixed: Gains, trial: TrialParams, problem: P
         trial,
         problem.scenario,
         problem.horizon,
+        checkpoint=problem.checkpoint,
         truncate_every=problem.truncate_every,
     )
     return trial_errors(tr, problem.scenario, problem.loss)
@@ -282,6 +285,7 @@ class TuneConfig:
     val_trials: int = 16
     patience: int = 8
     truncate_every: int | None = None
+    checkpoint: str = "period"  # rollout's checkpoint ("step": faster on a GPU at large batches)
     loss: LossConfig = LossConfig()
     start_gains: dict | None = None  # gains_json of where to start; None: the paper's
 
@@ -376,7 +380,10 @@ CHECKPOINT_FILE = "checkpoint.pkl"
 
 
 def check_resume_config(saved: dict, cfg: TuneConfig) -> None:
-    """Refuse to resume a run made with other settings; ``steps`` may change.
+    """Refuse to resume a run made with other settings.
+
+    ``steps`` may change, and so may ``checkpoint`` (it changes how the
+    gradient is computed, not its value).
 
     Raises:
       ValueError: naming each setting that differs, with both values.
@@ -384,7 +391,7 @@ def check_resume_config(saved: dict, cfg: TuneConfig) -> None:
     now = json.loads(json.dumps(cfg.to_json()))
     diffs = []
     for key in sorted(set(saved) | set(now)):
-        if key == "steps":
+        if key in ("steps", "checkpoint"):
             continue
         a, b = saved.get(key), now.get(key)
         if isinstance(a, dict) and isinstance(b, dict):
@@ -438,7 +445,9 @@ def tune(
     """
     scenario = get_scenario(cfg.scenario)
     horizon = Horizon(seconds=cfg.horizon, record_hz=cfg.record_hz)
-    problem = Problem(plant, scenario, horizon, cfg.free, cfg.loss, cfg.truncate_every)
+    problem = Problem(
+        plant, scenario, horizon, cfg.free, cfg.loss, cfg.truncate_every, cfg.checkpoint
+    )
     if start_gains is None:
         start_gains = gains_from_json(cfg.start_gains) if cfg.start_gains else paper_gains()
     fixed = start_gains
@@ -763,6 +772,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         default=None,
         help="truncated backprop every K recording periods",
     )
+    p.add_argument(
+        "--checkpoint",
+        choices=CHECKPOINTS,
+        default=d.checkpoint,
+        help="what reverse mode recomputes: each recording period (default), also each "
+        "control step (faster on a GPU at batches of ~16k, slower on a CPU), or nothing",
+    )
     p.add_argument("--w-theta", type=float, default=L.w_theta)
     p.add_argument("--w-pc", type=float, default=L.w_pc)
     p.add_argument("--time-power", type=float, default=L.time_power)
@@ -810,6 +826,7 @@ def config_from_args(args) -> TuneConfig:
         val_trials=args.val_trials,
         patience=args.patience,
         truncate_every=args.truncate_every,
+        checkpoint=args.checkpoint,
         loss=loss,
     )
 

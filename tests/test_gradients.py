@@ -94,3 +94,34 @@ def test_gradient_is_finite_in_float32():
     assert g.dtype == np.float32
     assert np.all(np.isfinite(g)), g
     assert np.all(g != 0.0)
+
+
+# The three checkpointing modes differentiate the same program; XLA may
+# reassociate sums differently in each: measured agreement ~1e-15, bound 1e-10.
+_TOL_MODES = 1e-10
+
+
+def _mode_loss(u, trials, mode):
+    def one(trial):
+        tr = rollout(_PLANT, _gains(u, u.dtype), trial, _SCENARIO, Horizon(0.3), checkpoint=mode)
+        return jnp.mean(tr.theta_t + tr.theta_k + tr.pc_error)
+
+    return jnp.mean(jax.vmap(one)(trials))
+
+
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("mode", ["step", pytest.param("none", marks=pytest.mark.slow)])
+def test_checkpoint_modes_give_the_same_gradient(mode):
+    trials = jaxident.sample_trials(1, 2, dtype=jnp.float64)
+    u0 = _u0(jnp.float64)
+    grad = jax.jit(jax.grad(_mode_loss), static_argnums=2)
+    reference = np.asarray(grad(u0, trials, "period"))
+    assert np.all(np.abs(reference) > 0), reference
+    np.testing.assert_allclose(grad(u0, trials, mode), reference, rtol=_TOL_MODES)
+
+
+def test_checkpoint_mode_is_checked():
+    trial = jaxident.sample_trials(0, 1)
+    one = jax.tree_util.tree_map(lambda x: x[0], trial)
+    with pytest.raises(ValueError, match="checkpoint must be one of"):
+        rollout(_PLANT, jaxident.paper_gains(), one, _SCENARIO, Horizon(0.1), checkpoint=True)

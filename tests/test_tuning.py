@@ -3,6 +3,7 @@ parameterisation, resume, non-finite steps, CLI errors and the notebook."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from pathlib import Path
@@ -260,6 +261,21 @@ def test_start_gains_file_is_where_the_run_starts(tmp_path):
     path.write_text(json.dumps({"tuned": {"gamma_z": 1.0}}))
     with pytest.raises(ValueError, match=r"unknown gains \['gamma_z'\]; valid: .*gamma_t"):
         cli.load_gains(path)
+
+
+def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
+    from jaxident import cli
+
+    args = cli.build_parser().parse_args(["tune", "--checkpoint", "step"])
+    cfg = tuning.config_from_args(args)
+    assert cfg.checkpoint == "step"
+    assert tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+    saved = cfg.to_json()
+    tuning.check_resume_config(saved, dataclasses.replace(cfg, checkpoint="period"))
+    with pytest.raises(ValueError, match="batch"):
+        tuning.check_resume_config(saved, dataclasses.replace(cfg, batch=cfg.batch + 1))
+    with pytest.raises(SystemExit):
+        cli.build_parser().parse_args(["tune", "--checkpoint", "always"])
 
 
 def test_nonfinite_step_is_skipped_and_counted():
