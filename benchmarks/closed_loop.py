@@ -26,7 +26,10 @@ def bench(
     scenario: str,
     repeats: int,
     compile_only: bool = False,
+    save=None,
 ):
+    """One row per batch size; ``save(rows)`` is called after each (a killed
+    sweep keeps the rows it finished)."""
     plant, ranges = make_plant(plant_name, None, 1)
     sc = ji.get_scenario(scenario)
     h = ji.Horizon(horizon_s)
@@ -41,6 +44,8 @@ def bench(
             if compile_only:
                 rows.append({"plant": plant_name, "batch": b, "compile_s": t_compile})
                 print(f"batch {b}: compiled in {t_compile:.1f} s")
+                if save:
+                    save(rows)
                 continue
             timing = common.time_call(compiled, gains, trials, repeats=repeats)
         except Exception as e:  # out of memory at large batches
@@ -63,6 +68,8 @@ def bench(
             }
         )
         print(f"batch {b}: {rows[-1]['steps_per_s']:.3g} steps/s (compile {t_compile:.1f} s)")
+        if save:
+            save(rows)
     return rows
 
 
@@ -82,25 +89,23 @@ def main(argv=None):
     )
     a = p.parse_args(argv)
     batches = [int(x) for x in a.batch.split(",")]
-    rows = bench(a.plant, batches, a.horizon, a.scenario, a.repeats, a.compile_only)
+    env = common.environment()
     if a.compile_only:
-        name = f"compile_{a.plant}_{'_'.join(map(str, batches))}.json"
-        common.write_json(a.out / name, {"env": common.environment(), "rows": rows})
+        path = a.out / f"compile_{a.plant}_{'_'.join(map(str, batches))}.json"
+    else:
+        path = a.out / f"closed_loop_{a.plant}.json"
+
+    def save(rows):
+        common.write_json(path, {"env": env, "rows": rows}, quiet=True)
+
+    rows = bench(a.plant, batches, a.horizon, a.scenario, a.repeats, a.compile_only, save)
+    print(f"wrote {path}")
+    if a.compile_only:
         return rows
     common.print_table(rows, ["batch", "compile_s", "run_s", "steps_per_s", "trial_sim_s_per_s"])
-    env = common.environment()
-    common.write_json(a.out / f"closed_loop_{a.plant}.json", {"env": env, "rows": rows})
     if rows:
-        common.plot_throughput(
-            a.out / f"closed_loop_{a.plant}.png",
-            {
-                f"{a.plant} ({env['device']})": (
-                    [r["batch"] for r in rows],
-                    [r["steps_per_s"] for r in rows],
-                )
-            },
-            "controlled steps / s",
-        )
+        series = common.throughput_series([{"env": env, "rows": rows}])
+        common.plot_throughput(path.with_suffix(".png"), series, "controlled steps / s")
     return rows
 
 

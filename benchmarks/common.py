@@ -87,10 +87,14 @@ def compiled_memory_bytes(compiled) -> int | None:
         return None
 
 
-def write_json(path: Path, payload: dict) -> None:
+def write_json(path: Path, payload: dict, quiet: bool = False) -> None:
+    """Write atomically (a killed run leaves the previous complete file)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(payload, indent=2, default=_default))
-    print(f"wrote {path}")
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=2, default=_default))
+    tmp.replace(path)
+    if not quiet:
+        print(f"wrote {path}")
 
 
 def _default(x):
@@ -113,6 +117,19 @@ def _cell(v) -> str:
     if isinstance(v, float):
         return f"{v:.4g}"
     return str(v)
+
+
+def throughput_series(payloads: list[dict]) -> dict[str, tuple[list, list]]:
+    """Steps/s against batch from closed-loop JSON payloads, one series per
+    (plant, device, horizon), batches sorted (a later row of a batch wins)."""
+    series: dict[str, dict[int, float]] = {}
+    for payload in payloads:
+        device = payload["env"]["device"]
+        for r in payload["rows"]:
+            if "steps_per_s" in r:
+                name = f"{r['plant']}, {device}, {r['horizon_s']:g} s"
+                series.setdefault(name, {})[r["batch"]] = r["steps_per_s"]
+    return {n: (sorted(d), [d[b] for b in sorted(d)]) for n, d in series.items()}
 
 
 def plot_throughput(path: Path, series: dict[str, tuple[list, list]], ylabel: str) -> None:

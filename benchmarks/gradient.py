@@ -6,6 +6,8 @@ python -m benchmarks.gradient --plant analytic --batch 8 --horizon 2
 from __future__ import annotations
 
 import argparse
+import gzip
+import itertools
 from pathlib import Path
 
 import jax
@@ -14,9 +16,10 @@ import jax.numpy as jnp
 import jaxident as ji
 from benchmarks import common, step_profile
 from jaxident.cli import make_plant
+from jaxident.rollout import CHECKPOINTS
 
 
-def make_loss(plant, sc, h, checkpoint: bool):
+def make_loss(plant, sc, h, checkpoint: str):
     def loss(gains, trials):
         tr = jax.vmap(lambda t: ji.rollout(plant, gains, t, sc, h, checkpoint=checkpoint))(trials)
         return jnp.mean(tr.theta_t + tr.theta_k + tr.pc_error)
@@ -24,18 +27,33 @@ def make_loss(plant, sc, h, checkpoint: bool):
     return loss
 
 
-def bench(plant_name: str, batch: int, horizon_s: float, scenario: str, repeats: int):
+def bench(
+    plant_name: str,
+    batches: list[int],
+    horizon_s: float,
+    scenario: str,
+    repeats: int,
+    checkpoints=CHECKPOINTS,
+    hlo_dir: Path | None = None,
+    save=None,
+):
+    """One row per (batch, checkpoint mode); ``save(rows)`` after each."""
     plant, ranges = make_plant(plant_name, None, 1)
     sc, h = ji.get_scenario(scenario), ji.Horizon(horizon_s)
     gains = ji.paper_gains()
-    trials = ji.sample_trials(0, batch, ranges)
     rows = []
-    for checkpoint in (True, False):
+    for batch, checkpoint in itertools.product(batches, checkpoints):
+        trials = ji.sample_trials(0, batch, ranges)
         loss = make_loss(plant, sc, h, checkpoint)
         fwd, c_fwd = common.compile_fn(loss, gains, trials)
         bwd, c_bwd = common.compile_fn(jax.value_and_grad(loss), gains, trials)
         n_steps = round(horizon_s / plant.dt)
         k_f, k_b = (_kernels_per_step(c, n_steps) for c in (fwd, bwd))
+        if hlo_dir is not None:
+            for part, c in (("fwd", fwd), ("fwd_bwd", bwd)):
+                hlo_dir.mkdir(parents=True, exist_ok=True)
+                path = hlo_dir / f"{plant_name}_{batch}_{checkpoint}_{part}.hlo.gz"
+                path.write_bytes(gzip.compress(c.as_text().encode()))
         t_f = common.time_call(fwd, gains, trials, repeats=repeats)["median_s"]
         t_b = common.time_call(bwd, gains, trials, repeats=repeats)["median_s"]
         rows.append(
@@ -51,37 +69,56 @@ def bench(plant_name: str, batch: int, horizon_s: float, scenario: str, repeats:
                 "ratio": t_b / t_f,
                 "kernels_per_step_fwd": sum(k_f.values()),
                 "kernels_per_step_fwd_bwd": sum(k_b.values()),
+                "kernels_by_kind_fwd": k_f,
                 "kernels_by_kind_fwd_bwd": k_b,
                 "fwd_bytes": common.compiled_memory_bytes(fwd),
                 "fwd_bwd_bytes": common.compiled_memory_bytes(bwd),
             }
         )
-        print(rows[-1])
+        top = ", ".join(f"{k} {v:g}" for k, v in list(k_b.items())[:6])
+        print(
+            f"batch {batch}, checkpoint {checkpoint}: fwd {t_f:.3g} s, fwd+bwd {t_b:.3g} s "
+            f"(x{t_b / t_f:.1f}); kernels/step {sum(k_f.values()):g} / {sum(k_b.values()):g} "
+            f"({top})"
+        )
+        if save:
+            save(rows)
     return rows
 
 
 def _kernels_per_step(compiled, n_steps: int) -> dict:
     """Kernel launches of a whole call by kind (optimized HLO), per control step."""
-    comps, entry = step_profile.parse_hlo(compiled.as_text())
-    kinds = step_profile.kernel_kinds(comps, entry)
+    comps, entry, roots = step_profile.parse_hlo(compiled.as_text())
+    kinds = step_profile.kernel_kinds(comps, entry, roots)
     return {k: round(v / n_steps, 2) for k, v in kinds.most_common()}
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--plant", default="analytic", choices=["analytic", "mjx"])
-    p.add_argument("--batch", type=int, default=8)
+    p.add_argument("--batch", default="8", help="comma-separated batch sizes")
     p.add_argument("--horizon", type=float, default=2.0)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--repeats", type=int, default=3)
-    p.add_argument("--out", type=Path, default=Path("results/bench"))
-    a = p.parse_args(argv)
-    rows = bench(a.plant, a.batch, a.horizon, a.scenario, a.repeats)
-    cols = ["checkpoint", "fwd_s", "fwd_bwd_s", "ratio", "fwd_bwd_bytes"]
-    common.print_table(rows, cols + ["kernels_per_step_fwd", "kernels_per_step_fwd_bwd"])
-    common.write_json(
-        a.out / f"gradient_{a.plant}.json", {"env": common.environment(), "rows": rows}
+    p.add_argument(
+        "--checkpoint",
+        default=",".join(CHECKPOINTS),
+        help="comma-separated rematerialisation modes of the rollout (default: all)",
     )
+    p.add_argument("--out", type=Path, default=Path("results/bench"))
+    p.add_argument("--hlo", type=Path, help="also write each optimized HLO module here (gzip)")
+    a = p.parse_args(argv)
+    modes = a.checkpoint.split(",")
+    batches = [int(b) for b in a.batch.split(",")]
+    env, path = common.environment(), a.out / f"gradient_{a.plant}.json"
+
+    def save(rows):
+        common.write_json(path, {"env": env, "rows": rows}, quiet=True)
+
+    rows = bench(a.plant, batches, a.horizon, a.scenario, a.repeats, modes, a.hlo, save)
+    cols = ["batch", "checkpoint", "fwd_s", "fwd_bwd_s", "ratio", "fwd_bwd_bytes"]
+    common.print_table(rows, cols + ["kernels_per_step_fwd", "kernels_per_step_fwd_bwd"])
+    print(f"wrote {path}")
     return rows
 
 

@@ -33,6 +33,10 @@ _FREE = {
     "partition-id",
     "replica-id",
     "opt-barrier",
+    # the second half of an asynchronous op: its kernel was counted at the start
+    "fusion-done",
+    "copy-done",
+    "async-done",
 }
 _COMP = re.compile(r"^\s*(?:ENTRY\s+)?%?([\w.\-]+)\s*\(.*\)\s*->.*\{\s*$")
 _INSTR = re.compile(r"^\s*(?:ROOT\s+)?%?[\w.\-]+\s*=\s*.*?\s([a-z][\w\-]*)\((.*)$")
@@ -42,15 +46,16 @@ _BRANCHES = re.compile(r"branch_computations=\{([^}]*)\}")
 _KIND = re.compile(r'(?:custom_call_target="([^"]+)"|kind=(k\w+)|"kind":"(__\w+)")')
 
 
-def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None]:
-    """({computation: [(opcode, rest of line)]}, name of the ENTRY computation)."""
-    comps, cur, entry = {}, None, None
+def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None, dict[str, str]]:
+    """({computation: [(opcode, rest of line)]}, ENTRY's name, {computation: root opcode})."""
+    comps, roots, cur, name, entry = {}, {}, None, None, None
     for line in text.splitlines():
         m = _COMP.match(line)
         if m:
-            cur = comps.setdefault(m.group(1), [])
+            name = m.group(1)
+            cur = comps.setdefault(name, [])
             if line.lstrip().startswith("ENTRY"):
-                entry = m.group(1)
+                entry = name
             continue
         if line.strip() == "}":
             cur = None
@@ -59,7 +64,9 @@ def parse_hlo(text: str) -> tuple[dict[str, list[tuple[str, str]]], str | None]:
             i = _INSTR.match(line)
             if i:
                 cur.append((i.group(1), i.group(2)))
-    return comps, entry
+                if line.lstrip().startswith("ROOT"):
+                    roots[name] = i.group(1)
+    return comps, entry, roots
 
 
 def _callees(rest: str) -> list[str]:
@@ -74,12 +81,14 @@ def _trips(rest: str) -> int:
     return int(m.group(1)) if m else 1
 
 
-def kernel_kinds(comps: dict, name: str) -> collections.Counter:
+def kernel_kinds(comps: dict, name: str, roots: dict | None = None) -> collections.Counter:
     """Kernel launches of one execution of a computation, by kind.
 
     Loops count × their known trip counts. A kind is the opcode, with a
     fusion's kind (kLoop, kInput, ..., or a Triton GEMM's backend kind) or a
-    custom call's target (cuBLAS GEMM, cuSOLVER) after a colon.
+    custom call's target (cuBLAS GEMM, cuSOLVER) after a colon; given the
+    computations' ``roots``, a fusion's kind ends with its root opcode
+    (``fusion:kLoop:dynamic-update-slice``; ``tuple`` for a multi-output one).
     """
     n = collections.Counter()
     for op, rest in comps.get(name, []):
@@ -87,14 +96,18 @@ def kernel_kinds(comps: dict, name: str) -> collections.Counter:
             continue
         if op == "while":
             for c in _callees(rest):
-                for k, v in kernel_kinds(comps, c).items():
+                for k, v in kernel_kinds(comps, c, roots).items():
                     n[k] += _trips(rest) * v
         elif op in ("conditional", "call"):
             for c in _callees(rest):
-                n.update(kernel_kinds(comps, c))
+                n.update(kernel_kinds(comps, c, roots))
         else:
             m = [g for g in (_KIND.search(rest) or re.match("", "")).groups() if g]
-            n[f"{op}:{m[0]}" if m else op] += 1
+            kind = f"{op}:{m[0]}" if m else op
+            if op in ("fusion", "fusion-start") and roots:
+                called = _callees(rest)
+                kind += f":{roots.get(called[0], '?')}" if called else ""
+            n[kind] += 1
     return n
 
 
@@ -118,10 +131,10 @@ def profile(plant_name: str, batch: int, horizon_s: float, scenario: str, unroll
     trials = ji.sample_trials(0, batch, ranges)
     fn = runner.batched_rollout(plant, sc, h)
     compiled, t_compile = common.compile_fn(fn, ji.paper_gains(), trials)
-    comps, entry = parse_hlo(compiled.as_text())
+    comps, entry, roots = parse_hlo(compiled.as_text())
     n_rec, per = h.layout(plant.dt)
     body = period_body(comps, entry, n_rec)
-    kinds = kernel_kinds(comps, body) if body else collections.Counter()
+    kinds = kernel_kinds(comps, body, roots) if body else collections.Counter()
     k = sum(kinds.values()) / per if body else None
     t = common.time_call(compiled, ji.paper_gains(), trials)["median_s"]
     n_steps = round(horizon_s / plant.dt)
