@@ -42,6 +42,8 @@ def bench(
     sc, h = ji.get_scenario(scenario), ji.Horizon(horizon_s)
     gains = ji.paper_gains()
     rows = []
+    if hlo_dir is not None:
+        hlo_dir.mkdir(parents=True, exist_ok=True)
     for batch, checkpoint in itertools.product(batches, checkpoints):
         trials = ji.sample_trials(0, batch, ranges)
         loss = make_loss(plant, sc, h, checkpoint)
@@ -51,7 +53,6 @@ def bench(
         k_f, k_b = (_kernels_per_step(c, n_steps) for c in (fwd, bwd))
         if hlo_dir is not None:
             for part, c in (("fwd", fwd), ("fwd_bwd", bwd)):
-                hlo_dir.mkdir(parents=True, exist_ok=True)
                 path = hlo_dir / f"{plant_name}_{batch}_{checkpoint}_{part}.hlo.gz"
                 path.write_bytes(gzip.compress(c.as_text().encode()))
         t_f = common.time_call(fwd, gains, trials, repeats=repeats)["median_s"]
@@ -109,6 +110,8 @@ def main(argv=None):
     p.add_argument("--hlo", type=Path, help="also write each optimized HLO module here (gzip)")
     a = p.parse_args(argv)
     modes = a.checkpoint.split(",")
+    if not set(modes) <= set(CHECKPOINTS):
+        p.error(f"--checkpoint: each of {modes} must be one of {', '.join(CHECKPOINTS)}")
     batches = [int(b) for b in a.batch.split(",")]
     env, path = common.environment(), a.out / f"gradient_{a.plant}.json"
 
