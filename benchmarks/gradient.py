@@ -1,6 +1,11 @@
 """Cost of the tuning gradient: forward versus forward+backward, with and without checkpointing.
 
 python -m benchmarks.gradient --plant analytic --batch 8 --horizon 2
+python -m benchmarks.gradient --plant analytic --batch 4096 --one-step
+
+``--one-step`` times a single control step and its parts (vmapped, no scan,
+no checkpointing) and their gradients: the cost of the transposed step by
+itself, without the rollout's loop and residual stacking.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ import jax.numpy as jnp
 
 import jaxident as ji
 from benchmarks import common, step_profile
+from jaxident import controller, ects, kalman
 from jaxident.cli import make_plant
 from jaxident.rollout import CHECKPOINTS
 
@@ -87,6 +93,84 @@ def bench(
     return rows
 
 
+def one_step(plant_name: str, batches: list[int], scenario: str, repeats: int, save=None):
+    """Forward and gradient of one vmapped control step and of its parts, per batch size.
+
+    Parts: the whole step; the plant's measurement; the controller; the
+    plant's integration; and, inside the controller, the Kalman filter step
+    (12)-(13) and the ECTS step (10)-(11). Each gradient is taken with
+    respect to the gains and every floating input.
+    """
+    plant, ranges = make_plant(plant_name, None, 1)
+    sc, gains = ji.get_scenario(scenario), ji.paper_gains()
+    dt = plant.dt
+
+    def start(trial):
+        ps = plant.reset(trial)
+        return ps, controller.init(plant.measure(ps), trial.init)
+
+    def whole(g, ps, cs):
+        cs, qdot = controller.step(g, cs, plant.measure(ps), sc, dt)
+        return plant.step(ps, qdot), cs
+
+    def ctrl(g, ps, cs):
+        return controller.step(g, cs, plant.measure(jax.lax.stop_gradient(ps)), sc, dt)
+
+    def kalman_step(g, ps, cs):
+        m = plant.measure(jax.lax.stop_gradient(ps))
+        pos = controller.sensor_positions(m)
+        return kalman.filter_step(cs.p_hat, cs.P, m.p1, m.v1, m.f, m.tau, pos, g.Q, g.R, dt)
+
+    def ects_step(g, ps, cs):
+        m = plant.measure(jax.lax.stop_gradient(ps))
+        v_E = jnp.ones(12, m.q.dtype)
+        r1, r2 = cs.p_hat - m.p1, cs.p_hat - m.p2
+        return ects.ects_step(
+            g.alpha, g.damping, g.null_gain, r1, r2, m.J, v_E, m.q, m.q_lo, m.q_hi
+        )
+
+    parts = {
+        "step": whole,
+        "measure": lambda g, ps, cs: plant.measure(ps),
+        "controller": ctrl,
+        "plant": lambda g, ps, cs: plant.step(ps, jnp.zeros_like(plant.measure(ps).q)),
+        "kalman": kalman_step,
+        "ects": ects_step,
+    }
+    rows = []
+    for batch, (part, f) in itertools.product(batches, parts.items()):
+        ps, cs = jax.jit(jax.vmap(start))(ji.sample_trials(0, batch, ranges))
+
+        def total(g, ps, cs, f=f):
+            out = jax.vmap(f, in_axes=(None, 0, 0))(g, ps, cs)
+            leaves = jax.tree_util.tree_leaves(out)
+            return sum(jnp.sum(x) for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
+
+        grad = jax.grad(total, argnums=(0, 1, 2), allow_int=True)
+        (fwd, c_f), (bwd, c_b) = (common.compile_fn(fn, gains, ps, cs) for fn in (total, grad))
+        t_f = common.time_call(fwd, gains, ps, cs, repeats=repeats)["median_s"]
+        t_b = common.time_call(bwd, gains, ps, cs, repeats=repeats)["median_s"]
+        k_f, k_b = (_kernels_per_step(c, 1) for c in (fwd, bwd))
+        rows.append(
+            {
+                "plant": plant_name,
+                "batch": batch,
+                "part": part,
+                "compile_fwd_s": c_f,
+                "compile_grad_s": c_b,
+                "fwd_s": t_f,
+                "grad_s": t_b,
+                "ratio": t_b / t_f,
+                "kernels_fwd": sum(k_f.values()),
+                "kernels_grad": sum(k_b.values()),
+            }
+        )
+        print(f"batch {batch}, {part}: {t_f * 1e3:.3g} ms, its gradient {t_b * 1e3:.3g} ms")
+        if save:
+            save(rows)
+    return rows
+
+
 def _kernels_per_step(compiled, n_steps: int) -> dict:
     """Kernel launches of a whole call by kind (optimized HLO), per control step."""
     comps, entry, roots = step_profile.parse_hlo(compiled.as_text())
@@ -108,15 +192,24 @@ def main(argv=None):
     )
     p.add_argument("--out", type=Path, default=Path("results/bench"))
     p.add_argument("--hlo", type=Path, help="also write each optimized HLO module here (gzip)")
+    p.add_argument("--one-step", action="store_true", help="one control step and its gradient")
     a = p.parse_args(argv)
     modes = a.checkpoint.split(",")
     if not set(modes) <= set(CHECKPOINTS):
         p.error(f"--checkpoint: each of {modes} must be one of {', '.join(CHECKPOINTS)}")
     batches = [int(b) for b in a.batch.split(",")]
-    env, path = common.environment(), a.out / f"gradient_{a.plant}.json"
+    name = f"gradient_{'one_step_' if a.one_step else ''}{a.plant}.json"
+    env, path = common.environment(), a.out / name
 
     def save(rows):
         common.write_json(path, {"env": env, "rows": rows}, quiet=True)
+
+    if a.one_step:
+        rows = one_step(a.plant, batches, a.scenario, a.repeats, save)
+        cols = ["batch", "part", "fwd_s", "grad_s", "ratio", "kernels_fwd", "kernels_grad"]
+        common.print_table(rows, cols)
+        print(f"wrote {path}")
+        return rows
 
     rows = bench(a.plant, batches, a.horizon, a.scenario, a.repeats, modes, a.hlo, save)
     cols = ["batch", "checkpoint", "fwd_s", "fwd_bwd_s", "ratio", "fwd_bwd_bytes"]
