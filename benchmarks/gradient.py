@@ -53,40 +53,22 @@ def bench(
     for batch, checkpoint in itertools.product(batches, checkpoints):
         trials = ji.sample_trials(0, batch, ranges)
         loss = make_loss(plant, sc, h, checkpoint)
-        fwd, c_fwd = common.compile_fn(loss, gains, trials)
-        bwd, c_bwd = common.compile_fn(jax.value_and_grad(loss), gains, trials)
         n_steps = round(horizon_s / plant.dt)
-        k_f, k_b = (_kernels_per_step(c, n_steps) for c in (fwd, bwd))
+        row, (fwd, bwd) = _fwd_vs_grad(
+            loss, jax.value_and_grad(loss), (gains, trials), repeats, n_steps
+        )
         if hlo_dir is not None:
             for part, c in (("fwd", fwd), ("fwd_bwd", bwd)):
                 path = hlo_dir / f"{plant_name}_{batch}_{checkpoint}_{part}.hlo.gz"
                 path.write_bytes(gzip.compress(c.as_text().encode()))
-        t_f = common.time_call(fwd, gains, trials, repeats=repeats)["median_s"]
-        t_b = common.time_call(bwd, gains, trials, repeats=repeats)["median_s"]
-        rows.append(
-            {
-                "plant": plant_name,
-                "batch": batch,
-                "horizon_s": horizon_s,
-                "checkpoint": checkpoint,
-                "compile_fwd_s": c_fwd,
-                "compile_fwd_bwd_s": c_bwd,
-                "fwd_s": t_f,
-                "fwd_bwd_s": t_b,
-                "ratio": t_b / t_f,
-                "kernels_per_step_fwd": sum(k_f.values()),
-                "kernels_per_step_fwd_bwd": sum(k_b.values()),
-                "kernels_by_kind_fwd": k_f,
-                "kernels_by_kind_fwd_bwd": k_b,
-                "fwd_bytes": common.compiled_memory_bytes(fwd),
-                "fwd_bwd_bytes": common.compiled_memory_bytes(bwd),
-            }
-        )
+        meta = {"plant": plant_name, "batch": batch, "horizon_s": horizon_s}
+        rows.append({**meta, "checkpoint": checkpoint, **row})
+        t_f, t_b, k_b = row["fwd_s"], row["fwd_bwd_s"], row["kernels_by_kind_fwd_bwd"]
         top = ", ".join(f"{k} {v:g}" for k, v in list(k_b.items())[:6])
         print(
             f"batch {batch}, checkpoint {checkpoint}: fwd {t_f:.3g} s, fwd+bwd {t_b:.3g} s "
-            f"(x{t_b / t_f:.1f}); kernels/step {sum(k_f.values()):g} / {sum(k_b.values()):g} "
-            f"({top})"
+            f"(x{t_b / t_f:.1f}); kernels/step {row['kernels_per_step_fwd']:g} / "
+            f"{row['kernels_per_step_fwd_bwd']:g} ({top})"
         )
         if save:
             save(rows)
@@ -147,28 +129,35 @@ def one_step(plant_name: str, batches: list[int], scenario: str, repeats: int, s
             return sum(jnp.sum(x) for x in leaves if jnp.issubdtype(x.dtype, jnp.floating))
 
         grad = jax.grad(total, argnums=(0, 1, 2), allow_int=True)
-        (fwd, c_f), (bwd, c_b) = (common.compile_fn(fn, gains, ps, cs) for fn in (total, grad))
-        t_f = common.time_call(fwd, gains, ps, cs, repeats=repeats)["median_s"]
-        t_b = common.time_call(bwd, gains, ps, cs, repeats=repeats)["median_s"]
-        k_f, k_b = (_kernels_per_step(c, 1) for c in (fwd, bwd))
-        rows.append(
-            {
-                "plant": plant_name,
-                "batch": batch,
-                "part": part,
-                "compile_fwd_s": c_f,
-                "compile_grad_s": c_b,
-                "fwd_s": t_f,
-                "grad_s": t_b,
-                "ratio": t_b / t_f,
-                "kernels_fwd": sum(k_f.values()),
-                "kernels_grad": sum(k_b.values()),
-            }
-        )
+        row, _ = _fwd_vs_grad(total, grad, (gains, ps, cs), repeats, 1)
+        rows.append({"plant": plant_name, "batch": batch, "part": part, **row})
+        t_f, t_b = row["fwd_s"], row["fwd_bwd_s"]
         print(f"batch {batch}, {part}: {t_f * 1e3:.3g} ms, its gradient {t_b * 1e3:.3g} ms")
         if save:
             save(rows)
     return rows
+
+
+def _fwd_vs_grad(fwd_fn, grad_fn, args, repeats: int, n_steps: int):
+    """Compile, time and count kernels (per control step) of a function and of its gradient."""
+    (fwd, c_f), (bwd, c_b) = (common.compile_fn(fn, *args) for fn in (fwd_fn, grad_fn))
+    k_f, k_b = (_kernels_per_step(c, n_steps) for c in (fwd, bwd))
+    t_f = common.time_call(fwd, *args, repeats=repeats)["median_s"]
+    t_b = common.time_call(bwd, *args, repeats=repeats)["median_s"]
+    row = {
+        "compile_fwd_s": c_f,
+        "compile_fwd_bwd_s": c_b,
+        "fwd_s": t_f,
+        "fwd_bwd_s": t_b,
+        "ratio": t_b / t_f,
+        "kernels_per_step_fwd": sum(k_f.values()),
+        "kernels_per_step_fwd_bwd": sum(k_b.values()),
+        "kernels_by_kind_fwd": k_f,
+        "kernels_by_kind_fwd_bwd": k_b,
+        "fwd_bytes": common.compiled_memory_bytes(fwd),
+        "fwd_bwd_bytes": common.compiled_memory_bytes(bwd),
+    }
+    return row, (fwd, bwd)
 
 
 def _kernels_per_step(compiled, n_steps: int) -> dict:
@@ -206,7 +195,8 @@ def main(argv=None):
 
     if a.one_step:
         rows = one_step(a.plant, batches, a.scenario, a.repeats, save)
-        cols = ["batch", "part", "fwd_s", "grad_s", "ratio", "kernels_fwd", "kernels_grad"]
+        cols = ["batch", "part", "fwd_s", "fwd_bwd_s", "ratio"]
+        cols += ["kernels_per_step_fwd", "kernels_per_step_fwd_bwd"]
         common.print_table(rows, cols)
         print(f"wrote {path}")
         return rows
