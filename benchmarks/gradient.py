@@ -63,12 +63,12 @@ def bench(
                 path.write_bytes(gzip.compress(c.as_text().encode()))
         meta = {"plant": plant_name, "batch": batch, "horizon_s": horizon_s}
         rows.append({**meta, "checkpoint": checkpoint, **row})
-        t_f, t_b, k_b = row["fwd_s"], row["fwd_bwd_s"], row["kernels_by_kind_fwd_bwd"]
-        top = ", ".join(f"{k} {v:g}" for k, v in list(k_b.items())[:6])
+        top = ", ".join(f"{k} {v:g}" for k, v in list(row["kernels_by_kind_fwd_bwd"].items())[:6])
         print(
-            f"batch {batch}, checkpoint {checkpoint}: fwd {t_f:.3g} s, fwd+bwd {t_b:.3g} s "
-            f"(x{t_b / t_f:.1f}); kernels/step {row['kernels_per_step_fwd']:g} / "
-            f"{row['kernels_per_step_fwd_bwd']:g} ({top})"
+            f"batch {batch}, checkpoint {checkpoint}: fwd {row['fwd_s']:.3g} s, "
+            f"fwd+bwd {row['fwd_bwd_s']:.3g} s (x{row['ratio']:.1f}); "
+            f"kernels/step {row['kernels_per_step_fwd']:g} / {row['kernels_per_step_fwd_bwd']:g} "
+            f"({top})"
         )
         if save:
             save(rows)
