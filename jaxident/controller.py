@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxident import adaptive, ects, kalman
-from jaxident.geometry import unit
+from jaxident.geometry import safe_norm, unit
 from jaxident.scenarios import Scenario, select
 from jaxident.smallmat import matmul as mm
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
@@ -36,6 +36,21 @@ def init(meas: Measurement, prior: EstimatorInit) -> CtrlState:
 def sensor_positions(meas: Measurement) -> Array:
     """Positions of the arms that carry the sensors, row 0 the surface arm."""
     return jnp.stack([meas.p2, meas.p1])[: meas.f.shape[0]]
+
+
+def force_limit_scale(f: Array, max_force) -> Array:
+    """Factor in [0, 1] on the feedforward references near a force limit (§2.6).
+
+    1 while the largest measured force is below 3/4 of ``max_force``, then a
+    smoothstep down to 0 at ``max_force``: differentiable, and the PI loops,
+    which relieve the force, are not scaled. An infinite limit gives 1.
+    """
+    limit = jnp.asarray(max_force, f.dtype)
+    finite = jnp.isfinite(limit)
+    limit = jnp.where(finite, limit, 1.0)
+    f_max = jnp.max(safe_norm(f))
+    x = jnp.clip((limit - f_max) / (0.25 * limit), 0.0, 1.0)
+    return jnp.where(finite, x * x * (3.0 - 2.0 * x), 1.0)
 
 
 def step(
@@ -67,8 +82,10 @@ def step(
         dt,
     )
 
-    # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V).
+    # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
     phase = jnp.sin(2.0 * jnp.pi * scenario.freq_hz * state.time)
+    if scenario.max_force is not None:
+        phase = phase * force_limit_scale(meas.f, scenario.max_force)
     v_d = scenario.v_amp * phase
     w_d = scenario.w_amp * phase
 
@@ -98,7 +115,16 @@ def step(
             adaptive.integrate(state.int_f_e2, t_hat, f_err, dt),
             mm(meas.R2, v_ref),
         ),
-        lambda: (t_hat, state.int_f_e2, zero3),
+        # Rotation only: the force loop (15) with v_d = 0 if asked for, t̂ fixed.
+        lambda: select(
+            scenario.rotation_force_loop,
+            lambda: (
+                t_hat,
+                adaptive.integrate(state.int_f_e2, t_hat, f_err, dt),
+                mm(meas.R2, adaptive.reference(t_hat, jnp.zeros_like(v_d), v_f)),
+            ),
+            lambda: (t_hat, state.int_f_e2, zero3),
+        ),
     )
     new_k, int_tau, w_r = select(
         scenario.rotate,
@@ -123,6 +149,8 @@ def step(
         meas.q,
         meas.q_lo,
         meas.q_hi,
+        null_eps=scenario.null_eps,
+        limit_width=scenario.limit_width,
     )
     new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, state.time + dt)
     return new_state, qdot

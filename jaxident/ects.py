@@ -56,14 +56,29 @@ def joint_limit_distance(q: Array, q_lo: Array, q_hi: Array) -> Array:
     return -0.5 * jnp.sum(jnp.where(finite, x * x, 0.0))
 
 
-def dls_step(J_E: Array, v_E: Array, damping: Array, xi: Array) -> Array:
+def dls_step(
+    J_E: Array,
+    v_E: Array,
+    damping: Array,
+    xi: Array,
+    null_eps: Array | float = NULL_SPACE_EPS,
+    weights: Array | None = None,
+) -> Array:
     """q̇ = J_E^# v_E + (I − J_E^† J_E) ξ with J_E^# = J_Eᵀ(J_E J_Eᵀ + λI)⁻¹.
+
+    The projector's inverse is regularised by ``null_eps`` (docs/ALGORITHM.md
+    §2.5): J_E^† J_E ≈ J_Eᵀ(J_E J_Eᵀ + εI)⁻¹ J_E.
 
     Args:
       J_E: (12, n) ECTS Jacobian.
       v_E: (12,) commanded ECTS twist [v_a; v_r].
       damping: λ > 0.
       xi: (n,) secondary-criterion velocity.
+      null_eps: ε of the projector, ≥ 0 (default: the Moore–Penrose limit
+        1e-9, which float32 cannot resolve near a singularity).
+      weights: (n,) joint weights W in (0, 1] of a weighted damped least
+        squares (the task is realised with less motion of low-weight
+        joints); None: W = I (the paper).
 
     Returns:
       (n,) joint velocities.
@@ -71,14 +86,59 @@ def dls_step(J_E: Array, v_E: Array, damping: Array, xi: Array) -> Array:
     JJt = smallmat.gram(J_E)
     eye = jnp.eye(J_E.shape[0], dtype=J_E.dtype)
     JT = J_E.T
-    qd_task = smallmat.matmul(JT, smallmat.spd_solve(JJt + damping * eye, v_E))
+    if weights is None:
+        qd_task = smallmat.matmul(JT, smallmat.spd_solve(JJt + damping * eye, v_E))
+    else:  # q̇ = W J_Eᵀ (J_E W J_Eᵀ + λI)⁻¹ v_E, as S (J_E S)^# v_E with S = W^½
+        s = jnp.sqrt(weights)
+        J_s = J_E * s[None, :]
+        qd_task = s * smallmat.matmul(
+            J_s.T, smallmat.spd_solve(smallmat.gram(J_s) + damping * eye, v_E)
+        )
     null_rhs = smallmat.matmul(J_E, xi)
-    null = xi - smallmat.matmul(JT, smallmat.spd_solve(JJt + NULL_SPACE_EPS * eye, null_rhs))
+    null = xi - smallmat.matmul(JT, smallmat.spd_solve(JJt + null_eps * eye, null_rhs))
     return qd_task + null
 
 
-def ects_step(alpha, damping, null_gain, r1, r2, J, v_E, q, q_lo, q_hi) -> Array:
-    """Joint velocities realising v_E on J_E = L(α) W J, ξ = gain ∇h(q)."""
+def limit_weights(q: Array, q_lo: Array, q_hi: Array, width: float) -> Array:
+    """Joint weights of the weighted DLS: 1 away from the limits, → 0 at a limit.
+
+    A smoothstep of the distance to the nearer limit over the last ``width``
+    (fraction of the range) of each limited joint, floored at 1e-3 so the
+    weighted system stays regular; unlimited joints weigh 1.
+    """
+    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
+    lo = jnp.where(finite, q_lo, -1.0)
+    hi = jnp.where(finite, q_hi, 1.0)
+    margin = jnp.minimum(q - lo, hi - q) / (hi - lo)
+    x = jnp.clip(margin / width, 0.0, 1.0)
+    w = jnp.maximum(x * x * (3.0 - 2.0 * x), 1e-3)
+    return jnp.where(finite, w, 1.0)
+
+
+def ects_step(
+    alpha,
+    damping,
+    null_gain,
+    r1,
+    r2,
+    J,
+    v_E,
+    q,
+    q_lo,
+    q_hi,
+    null_eps=NULL_SPACE_EPS,
+    limit_width=None,
+) -> Array:
+    """Joint velocities realising v_E on J_E = L(α) W J, ξ = gain ∇h(q) (see `dls_step`).
+
+    ``limit_width``: if set, the task is weighted by `limit_weights` (joints
+    within that fraction of their range from a limit move less).
+    """
     J_E = ects_jacobian(alpha, r1, r2, J)
     xi = null_gain * jax.grad(joint_limit_distance)(q, q_lo, q_hi)
-    return dls_step(J_E, v_E, damping, xi)
+    weights = None
+    if limit_width is not None:  # a width ≤ 0 (per-trial data) switches the weighting off
+        on = jnp.asarray(limit_width) > 0
+        width = jnp.where(on, limit_width, 1.0)
+        weights = jnp.where(on, limit_weights(q, q_lo, q_hi, width), 1.0)
+    return dls_step(J_E, v_E, damping, xi, null_eps, weights)

@@ -25,6 +25,20 @@ class Scenario:
       freq_hz: frequency of both sinusoids.
       oracle_pc: diagnostic only: hand the true joint location to the
         controller instead of the filter's estimate. Never a default.
+      null_eps: regularisation ε of the null-space projector's inverse
+        (1e-4 = λ by default; the paper's Moore–Penrose projector: 1e-9).
+      rotation_force_loop: in a rotation-only run, keep the force loop (15)
+        active with v_d = 0, so the force normal to the (known) t is
+        regulated instead of left to grow.
+      max_force: if set, the feedforward references v_d and ω_d are scaled
+        down smoothly as the measured force approaches this value [N]
+        (docs/ALGORITHM.md §2.6); None: no limit (the paper).
+      limit_width: if set (default 0.1), the ECTS step weights each joint
+        by its distance to its nearer limit over this last fraction of its
+        range (a weighted damped least squares, docs/ALGORITHM.md §2.5);
+        None: the paper's unweighted step.
+      loop: name of the loop variant these flags came from (see `LOOPS`);
+        the defaults are the ``"safe"`` loop.
     """
 
     name: str
@@ -34,6 +48,33 @@ class Scenario:
     w_amp: float = 0.1
     freq_hz: float = 0.1
     oracle_pc: bool = False
+    null_eps: float = 1e-4
+    rotation_force_loop: bool = False
+    max_force: float | None = None
+    limit_width: float | None = 0.1
+    loop: str = "safe"
+
+    def with_loop(self, loop: str, max_force: float | None = None) -> Scenario:
+        """This scenario with the flags of loop variant ``loop`` and a force limit."""
+        if loop not in LOOPS:
+            raise ValueError(f"unknown loop {loop!r}; choose from {', '.join(LOOPS)}")
+        if max_force is not None and not max_force > 0:
+            raise ValueError(f"max_force must be a positive force in N or None, got {max_force}")
+        return dataclasses.replace(self, loop=loop, max_force=max_force, **LOOPS[loop])
+
+
+# Loop variants (docs/ALGORITHM.md §2.5). "paper": the paper's ECTS step.
+# "safe" (default): the same, but the null-space projector is regularised by
+# λ (float32 resolves it near a singularity) and the DLS step weighs joints
+# down over the last 10 % of their range, so the arms stay off their limits;
+# away from limits and singularities it is the paper's step. "robust": safe,
+# plus the force loop (15) in rotation-only runs (bounded contact force).
+LOOPS = {
+    "paper": dict(null_eps=1e-9, rotation_force_loop=False, limit_width=None),
+    "safe": dict(null_eps=1e-4, rotation_force_loop=False, limit_width=0.1),
+    "robust": dict(null_eps=1e-4, rotation_force_loop=True, limit_width=0.1),
+}
+DEFAULT_LOOP = "safe"
 
 
 TRANSLATIONAL = Scenario("translational", translate=True, rotate=False)
@@ -68,6 +109,10 @@ class ScenarioData(NamedTuple):
     w_amp: jax.Array
     freq_hz: jax.Array
     oracle_pc: jax.Array  # bool
+    null_eps: jax.Array
+    rotation_force_loop: jax.Array  # bool
+    max_force: jax.Array  # inf: no limit
+    limit_width: jax.Array  # 0: no joint weighting
 
     @staticmethod
     def stack(scenarios: Sequence[Scenario], counts: Sequence[int]) -> ScenarioData:
@@ -82,6 +127,16 @@ class ScenarioData(NamedTuple):
             w_amp=rep("w_amp", np.float32),
             freq_hz=rep("freq_hz", np.float32),
             oracle_pc=rep("oracle_pc", bool),
+            null_eps=rep("null_eps", np.float32),
+            rotation_force_loop=rep("rotation_force_loop", bool),
+            max_force=jnp.asarray(
+                np.repeat(
+                    [np.inf if sc.max_force is None else sc.max_force for sc in scenarios], counts
+                ).astype(np.float32)
+            ),
+            limit_width=jnp.asarray(
+                np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
+            ),
         )
 
 

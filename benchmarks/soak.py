@@ -1,0 +1,137 @@
+"""Soak test: the tails of N trials per scenario, with the trials that misbehave by index.
+
+Draws ``N`` trials per scenario from ``--seed`` (MJX: trials the reset IK
+cannot reach are left out and listed), runs each scenario in calls of
+``--chunk`` trials, and prints per scenario the tail table of the final
+errors (mean, p95, p99, max, p99/mean), the fraction of trials that end
+worse than they started, the non-finite and joint-limit trials, and the
+peak force and joint speed quantiles. Writes ``soak.json``.
+
+    python -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from benchmarks.common import environment, write_json
+from jaxident import runner
+from jaxident.cli import enable_compilation_cache, load_gains, make_plant
+from jaxident.report import LIMIT_HIT_MARGIN
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.trials import sample_trials
+
+QUANTITIES = {"translational": ("theta_t", "pc_error"), "rotational": ("theta_k", "pc_error"),
+              "simultaneous": ("theta_t", "theta_k", "pc_error")}
+
+
+def reachable(plant, trials, tol: float = 1e-3, chunk: int = 4096) -> np.ndarray:
+    """Mask of the trials whose reset IK closes the chain (all True without an IK)."""
+    n = jax.tree_util.tree_leaves(trials)[0].shape[0]
+    if not hasattr(plant, "solve_ik"):
+        return np.ones(n, bool)
+    ik = jax.jit(jax.vmap(plant.solve_ik))
+    res = []
+    for s in range(0, n, chunk):
+        block = jax.tree_util.tree_map(lambda x, s=s: x[s : s + chunk], trials)
+        res.append(np.asarray(ik(block)[1]))
+    return np.concatenate(res) <= tol
+
+
+def tail_table(trace, finite, quantities) -> dict:
+    """Final-error tails, worse-than-start, non-finite and limit trials, peak quantiles."""
+    q = lambda x, p: float(np.nanpercentile(x, p))
+    out = {}
+    worse_any = np.zeros(finite.shape, bool)
+    for name in quantities:
+        x = np.asarray(getattr(trace, name))
+        final, start = x[:, -1], x[:, 0]
+        worse = ~(final <= start)
+        worse_any |= worse
+        mean = float(np.nanmean(final))
+        out[name] = dict(
+            mean=mean,
+            p95=q(final, 95),
+            p99=q(final, 99),
+            max=float(np.nanmax(final)),
+            p99_over_mean=q(final, 99) / mean if mean > 0 else None,
+            worse_than_start=float(np.mean(worse)),
+        )
+    margin = np.asarray(trace.limit_margin).min(axis=1)
+    fpk = np.asarray(trace.force_peak).max(axis=1)
+    qpk = np.asarray(trace.qdot_peak).max(axis=1)
+    out["worse_than_start_any"] = float(np.mean(worse_any))
+    out["worse_than_start_trials"] = np.nonzero(worse_any)[0].tolist()[:50]
+    out["non_finite_trials"] = np.nonzero(~finite)[0].tolist()
+    out["limit_hit_trials"] = np.nonzero(~(margin >= LIMIT_HIT_MARGIN))[0].tolist()
+    out["min_limit_margin"] = float(np.nanmin(margin))
+    out["peak_force"] = {f"p{p}": q(fpk, p) for p in (50, 95, 99)} | {"max": float(np.nanmax(fpk))}
+    out["peak_qdot"] = {f"p{p}": q(qpk, p) for p in (50, 95, 99)} | {"max": float(np.nanmax(qpk))}
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--plant", choices=["analytic", "mjx"], default="mjx")
+    p.add_argument("--trials", type=int, default=1024)
+    p.add_argument("--chunk", type=int, default=1024)
+    p.add_argument("--seed", type=int, default=424242)
+    p.add_argument("--scenarios", default="translational,rotational,simultaneous")
+    p.add_argument("--horizon", type=float, default=30.0)
+    p.add_argument("--initial-error", type=float, default=0.15)
+    p.add_argument("--gains", type=Path, default=None)
+    p.add_argument("--loop", default="paper", help="loop variant (scenarios.LOOPS)")
+    p.add_argument("--max-force", type=float, default=None)
+    p.add_argument("--out", type=Path, default=Path("results/soak"))
+    args = p.parse_args(argv)
+    enable_compilation_cache()
+    plant, ranges = make_plant(args.plant, None, 1)
+    gains = load_gains(args.gains)
+    horizon = Horizon(args.horizon)
+    rows = {}
+    t_all = time.perf_counter()
+    for name in args.scenarios.split(","):
+        sc = get_scenario(name)
+        trials = sample_trials(args.seed, args.trials, ranges, args.initial_error,
+                               estimate_t=sc.translate, estimate_k=sc.rotate)
+        ok = reachable(plant, trials)
+        keep = np.nonzero(ok)[0]
+        trials = jax.tree_util.tree_map(lambda x, k=keep: x[k], trials)
+        t0 = time.perf_counter()
+        sc = sc.with_loop(args.loop, args.max_force)
+        trace, finite, _ = runner.run(plant, gains, trials, sc, horizon, chunk=args.chunk)
+        wall = time.perf_counter() - t0
+        table = tail_table(trace, finite, QUANTITIES[name])
+        # Indices are positions in the full draw of the seed.
+        for k in ("non_finite_trials", "limit_hit_trials", "worse_than_start_trials"):
+            table[k] = [int(keep[i]) for i in table[k]]
+        table.update(unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall)
+        rows[name] = table
+        print(f"\n{name}: {keep.size} trials ({(~ok).sum()} unreachable), {wall:.1f} s")
+        print(f"  {'quantity':<10} {'mean':>8} {'p95':>8} {'p99':>8} {'max':>8} {'p99/mean':>8} "
+              f"{'worse':>7}")
+        for qn in QUANTITIES[name]:
+            r = table[qn]
+            print(f"  {qn:<10} {r['mean']:>8.4f} {r['p95']:>8.4f} {r['p99']:>8.4f} "
+                  f"{r['max']:>8.3g} {r['p99_over_mean'] or 0:>8.2f} {r['worse_than_start']:>7.4f}")
+        print(f"  non-finite {table['non_finite_trials'][:30]}  limit hits "
+              f"{len(table['limit_hit_trials'])} {table['limit_hit_trials'][:20]}  min margin "
+              f"{table['min_limit_margin']:.4f}")
+        print(f"  peak force {table['peak_force']}  peak |q̇| {table['peak_qdot']}")
+        write_json(args.out / "soak.json", dict(
+            environment=environment(), plant=args.plant, seed=args.seed, trials=args.trials,
+            horizon_s=args.horizon, initial_error=args.initial_error, loop=args.loop,
+            max_force=args.max_force, gains=str(args.gains) if args.gains else "paper",
+            scenarios=rows))
+    print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
