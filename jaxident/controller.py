@@ -41,15 +41,16 @@ def sensor_positions(meas: Measurement) -> Array:
 def force_limit_scale(f: Array, max_force) -> Array:
     """Factor in [0, 1] on the feedforward references near a force limit (§2.6).
 
-    1 while the largest measured force is below 3/4 of ``max_force``, then a
-    smoothstep down to 0 at ``max_force``: differentiable, and the PI loops,
+    1 while the largest measured force is below 0.6 ``max_force``, then a
+    smoothstep down to 0 at 0.9 ``max_force`` (the margin absorbs sensor
+    noise and the PI loops' own motion): differentiable, and the PI loops,
     which relieve the force, are not scaled. An infinite limit gives 1.
     """
     limit = jnp.asarray(max_force, f.dtype)
     finite = jnp.isfinite(limit)
     limit = jnp.where(finite, limit, 1.0)
     f_max = jnp.max(safe_norm(f))
-    x = jnp.clip((limit - f_max) / (0.25 * limit), 0.0, 1.0)
+    x = jnp.clip((0.9 * limit - f_max) / (0.3 * limit), 0.0, 1.0)
     return jnp.where(finite, x * x * (3.0 - 2.0 * x), 1.0)
 
 

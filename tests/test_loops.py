@@ -1,0 +1,137 @@
+"""Loop variants (docs/ALGORITHM.md §2.5–2.6): the safe ECTS step, the force limit, the flags."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxident as ji
+from jaxident import controller, ects, runner
+from jaxident.plants.analytic import AnalyticPlant
+from jaxident.scenarios import LOOPS, ScenarioData
+
+_TOL_LINALG = 1e-9  # float64 against NumPy
+_TOL_F32 = 1e-4  # float32 step against its float64 value [rad/s]
+
+
+def _jacobian(seed: int, sigma_min: float, n: int = 14) -> np.ndarray:
+    """A 12 × n Jacobian with singular values 1 … 0.2 and a smallest one of sigma_min."""
+    rng = np.random.default_rng(seed)
+    U, _ = np.linalg.qr(rng.normal(size=(12, 12)))
+    V, _ = np.linalg.qr(rng.normal(size=(n, n)))
+    S = np.zeros((12, n))
+    sv = np.linspace(1.0, 0.2, 12)
+    sv[-1] = sigma_min
+    S[:, :12] = np.diag(sv)
+    return U @ S @ V.T
+
+
+def _dls_reference(J, v, lam, xi, eps, w=None):
+    """W Jᵀ (J W Jᵀ + λI)⁻¹ v + ξ − Jᵀ (J Jᵀ + εI)⁻¹ J ξ in NumPy (float64)."""
+    W = np.eye(J.shape[1]) if w is None else np.diag(w)
+    task = W @ J.T @ np.linalg.solve(J @ W @ J.T + lam * np.eye(12), v)
+    return task + xi - J.T @ np.linalg.solve(J @ J.T + eps * np.eye(12), J @ xi)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_weighted_dls_step_matches_numpy(seed, x64):
+    rng = np.random.default_rng(seed)
+    J = _jacobian(seed, 0.05)
+    v, xi = rng.normal(size=12), rng.normal(size=14)
+    w = rng.uniform(1e-3, 1.0, 14)
+    got = ects.dls_step(jnp.asarray(J), jnp.asarray(v), 1e-4, jnp.asarray(xi), 1e-4, jnp.asarray(w))
+    np.testing.assert_allclose(got, _dls_reference(J, v, 1e-4, xi, 1e-4, w), atol=_TOL_LINALG)
+
+
+def test_unit_weights_give_the_unweighted_step_exactly():
+    J = jnp.asarray(_jacobian(0, 0.1), jnp.float32)
+    v = jnp.linspace(-0.1, 0.1, 12, dtype=jnp.float32)
+    xi = jnp.linspace(0.05, -0.05, 14, dtype=jnp.float32)
+    plain = ects.dls_step(J, v, jnp.float32(1e-4), xi, 1e-4)
+    weighted = ects.dls_step(J, v, jnp.float32(1e-4), xi, 1e-4, jnp.ones(14, jnp.float32))
+    np.testing.assert_array_equal(plain, weighted)
+
+
+def test_float32_projector_needs_the_safe_regularisation():
+    """At σ_min = 1e-4 the paper's ε = 1e-9 is below float32's resolution: q̇ explodes."""
+    rng = np.random.default_rng(0)
+    J = _jacobian(1, 1e-4)
+    v, xi = 0.1 * rng.normal(size=12), 0.1 * rng.normal(size=14)
+    f32 = lambda x: jnp.asarray(x, jnp.float32)
+
+    def step(eps):
+        return np.asarray(ects.dls_step(f32(J), f32(v), jnp.float32(1e-4), f32(xi), eps))
+
+    safe, paper = step(LOOPS["safe"]["null_eps"]), step(LOOPS["paper"]["null_eps"])
+    np.testing.assert_allclose(safe, _dls_reference(J, v, 1e-4, xi, 1e-4), atol=_TOL_F32)
+    assert np.abs(paper).max() > 100 * np.abs(safe).max()  # the failure this fixes
+
+
+def test_limit_weights():
+    lo = jnp.asarray([-1.0, -1.0, -1.0, -jnp.inf])
+    hi = jnp.asarray([1.0, 1.0, 1.0, jnp.inf])
+    q = jnp.asarray([0.0, 0.85, 1.0, 5.0])  # middle, inside the last 10 %, at the limit, free
+    w = np.asarray(ects.limit_weights(q, lo, hi, 0.1))
+    assert w[0] == 1.0 and w[3] == 1.0
+    assert 1e-3 < w[1] < 1.0
+    assert w[2] == pytest.approx(1e-3)
+    g = jax.grad(lambda q: ects.limit_weights(q, lo, hi, 0.1).sum())(q)
+    assert np.all(np.isfinite(g))
+
+
+def test_force_limit_scale():
+    f = lambda n: jnp.asarray([[n, 0.0, 0.0]])
+    scale = lambda n, limit=20.0: float(controller.force_limit_scale(f(n), limit))
+    assert scale(0.0) == 1.0 and scale(11.9) == 1.0
+    assert scale(18.0) == 0.0 and scale(40.0) == 0.0
+    assert 0.0 < scale(15.0) < 1.0
+    assert scale(13.0) > scale(15.0) > scale(17.0)
+    assert scale(1e6, jnp.inf) == 1.0
+    g = jax.grad(lambda n: controller.force_limit_scale(f(n), 20.0))(15.0)
+    assert np.isfinite(g) and g < 0
+
+
+def test_with_loop_checks_its_arguments():
+    sc = ji.get_scenario("rotational")
+    with pytest.raises(ValueError, match="unknown loop 'fast'; choose from paper, safe, robust"):
+        sc.with_loop("fast")
+    with pytest.raises(ValueError, match="max_force must be a positive force"):
+        sc.with_loop("safe", max_force=0.0)
+    assert sc.with_loop("paper").limit_width is None
+    assert sc.with_loop("robust", max_force=20.0).max_force == 20.0
+    assert sc == sc.with_loop("safe")  # the default scenarios are the safe loop
+
+
+@pytest.mark.slow
+def test_loop_flags_as_data_match_static_flags():
+    """A mixed batch (flags as per-trial data) runs each loop as its static scenario does."""
+    plant, gains, horizon = AnalyticPlant(), ji.paper_gains(), ji.Horizon(1.0)
+    base = ji.get_scenario("rotational")
+    scs = [base.with_loop("paper"), base.with_loop("robust", max_force=3.0)]
+    trials = ji.sample_trials(3, 2, estimate_t=False, estimate_k=True)
+    runs = [(sc, trials) for sc in scs]
+    mixed, _ = runner.run_scenarios(plant, gains, runs, horizon)
+    for (trace, _), sc in zip(mixed, scs, strict=True):
+        alone, _, _ = runner.run(plant, gains, trials, sc, horizon)
+        np.testing.assert_allclose(trace.theta_k, alone.theta_k, atol=1e-5)
+        np.testing.assert_allclose(trace.force_peak, alone.force_peak, atol=2e-3)
+    assert not np.allclose(mixed[0][0].force_peak, mixed[1][0].force_peak, atol=1e-2)
+    data = ScenarioData.stack(scs, [1, 1])
+    assert data.max_force.tolist() == [np.inf, 3.0] and data.rotation_force_loop.tolist() == [
+        False,
+        True,
+    ]
+
+
+@pytest.mark.slow
+def test_max_force_bounds_the_analytic_plant():
+    """--max-force 20 on the rotation that pushes hardest: no trial above 22 N."""
+    plant, gains, horizon = AnalyticPlant(), ji.paper_gains(), ji.Horizon(12.0)
+    trials = ji.sample_trials(0, 8, estimate_t=False, estimate_k=True)
+    sc = dataclasses.replace(ji.get_scenario("rotational"), w_amp=0.3)  # faster: more force
+    free, _, _ = runner.run(plant, gains, trials, sc, horizon)
+    limited, finite, _ = runner.run(plant, gains, trials, sc.with_loop("safe", 20.0), horizon)
+    assert free.force_peak.max() > 25.0  # the limit has something to do
+    assert finite.all() and limited.force_peak.max() <= 22.0
