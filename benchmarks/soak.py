@@ -27,8 +27,11 @@ from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import sample_trials
 
-QUANTITIES = {"translational": ("theta_t", "pc_error"), "rotational": ("theta_k", "pc_error"),
-              "simultaneous": ("theta_t", "theta_k", "pc_error")}
+QUANTITIES = {
+    "translational": ("theta_t", "pc_error"),
+    "rotational": ("theta_k", "pc_error"),
+    "simultaneous": ("theta_t", "theta_k", "pc_error"),
+}
 
 
 def reachable(plant, trials, tol: float = 1e-3, chunk: int = 4096) -> np.ndarray:
@@ -88,6 +91,7 @@ def main(argv=None) -> int:
     p.add_argument("--gains", type=Path, default=None)
     p.add_argument("--loop", default="paper", help="loop variant (scenarios.LOOPS)")
     p.add_argument("--max-force", type=float, default=None)
+    p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))
     args = p.parse_args(argv)
     enable_compilation_cache()
@@ -96,17 +100,34 @@ def main(argv=None) -> int:
     horizon = Horizon(args.horizon)
     rows = {}
     t_all = time.perf_counter()
-    for name in args.scenarios.split(","):
-        sc = get_scenario(name)
-        trials = sample_trials(args.seed, args.trials, ranges, args.initial_error,
-                               estimate_t=sc.translate, estimate_k=sc.rotate)
+    names = args.scenarios.split(",")
+    batch = {}
+    for name in names:
+        sc = get_scenario(name).with_loop(args.loop, args.max_force)
+        trials = sample_trials(
+            args.seed,
+            args.trials,
+            ranges,
+            args.initial_error,
+            estimate_t=sc.translate,
+            estimate_k=sc.rotate,
+        )
         ok = reachable(plant, trials)
         keep = np.nonzero(ok)[0]
-        trials = jax.tree_util.tree_map(lambda x, k=keep: x[k], trials)
+        batch[name] = (sc, jax.tree_util.tree_map(lambda x, k=keep: x[k], trials), ok, keep)
+    if args.mixed:  # every scenario in one batch: one compilation, one pass over time
         t0 = time.perf_counter()
-        sc = sc.with_loop(args.loop, args.max_force)
-        trace, finite, _ = runner.run(plant, gains, trials, sc, horizon, chunk=args.chunk)
-        wall = time.perf_counter() - t0
+        runs = [(sc, tr) for sc, tr, _, _ in batch.values()]
+        out, _ = runner.run_scenarios(plant, gains, runs, horizon, chunk=args.chunk)
+        mixed_wall = time.perf_counter() - t0
+    for j, name in enumerate(names):
+        sc, trials, ok, keep = batch[name]
+        if args.mixed:
+            (trace, finite), wall = out[j], mixed_wall
+        else:
+            t0 = time.perf_counter()
+            trace, finite, _ = runner.run(plant, gains, trials, sc, horizon, chunk=args.chunk)
+            wall = time.perf_counter() - t0
         table = tail_table(trace, finite, QUANTITIES[name])
         # Indices are positions in the full draw of the seed.
         for k in ("non_finite_trials", "limit_hit_trials", "worse_than_start_trials"):
@@ -114,21 +135,38 @@ def main(argv=None) -> int:
         table.update(unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall)
         rows[name] = table
         print(f"\n{name}: {keep.size} trials ({(~ok).sum()} unreachable), {wall:.1f} s")
-        print(f"  {'quantity':<10} {'mean':>8} {'p95':>8} {'p99':>8} {'max':>8} {'p99/mean':>8} "
-              f"{'worse':>7}")
+        print(
+            f"  {'quantity':<10} {'mean':>8} {'p95':>8} {'p99':>8} {'max':>8} {'p99/mean':>8} "
+            f"{'worse':>7}"
+        )
         for qn in QUANTITIES[name]:
             r = table[qn]
-            print(f"  {qn:<10} {r['mean']:>8.4f} {r['p95']:>8.4f} {r['p99']:>8.4f} "
-                  f"{r['max']:>8.3g} {r['p99_over_mean'] or 0:>8.2f} {r['worse_than_start']:>7.4f}")
-        print(f"  non-finite {table['non_finite_trials'][:30]}  limit hits "
-              f"{len(table['limit_hit_trials'])} {table['limit_hit_trials'][:20]}  min margin "
-              f"{table['min_limit_margin']:.4f}")
+            print(
+                f"  {qn:<10} {r['mean']:>8.4f} {r['p95']:>8.4f} {r['p99']:>8.4f} "
+                f"{r['max']:>8.3g} {r['p99_over_mean'] or 0:>8.2f} {r['worse_than_start']:>7.4f}"
+            )
+        print(
+            f"  non-finite {table['non_finite_trials'][:30]}  limit hits "
+            f"{len(table['limit_hit_trials'])} {table['limit_hit_trials'][:20]}  min margin "
+            f"{table['min_limit_margin']:.4f}"
+        )
         print(f"  peak force {table['peak_force']}  peak |q̇| {table['peak_qdot']}")
-        write_json(args.out / "soak.json", dict(
-            environment=environment(), plant=args.plant, seed=args.seed, trials=args.trials,
-            horizon_s=args.horizon, initial_error=args.initial_error, loop=args.loop,
-            max_force=args.max_force, gains=str(args.gains) if args.gains else "paper",
-            scenarios=rows))
+        write_json(
+            args.out / "soak.json",
+            dict(
+                environment=environment(),
+                plant=args.plant,
+                seed=args.seed,
+                trials=args.trials,
+                horizon_s=args.horizon,
+                initial_error=args.initial_error,
+                loop=args.loop,
+                mixed=args.mixed,
+                max_force=args.max_force,
+                gains=str(args.gains) if args.gains else "paper",
+                scenarios=rows,
+            ),
+        )
     print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
     return 0
 
