@@ -1,0 +1,65 @@
+"""The MJX trials that diverged with the paper's loop (docs/STUDIES.md §1), at CI size.
+
+Seed 424242, drawn one by one as in the study: with the default `safe` loop
+every one stays finite, off its joint limits and ends with smaller errors
+than it started with; the paper's loop still diverges on one of them (so
+the test can fail).
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxident as ji
+from jaxident import runner
+from jaxident.plants.mjx import MJXPlant
+from jaxident.report import LIMIT_HIT_MARGIN
+
+SEED = 424242
+ROTATIONAL = (0, 460, 797, 3789, 6676, 7852)  # 0: a trial that never failed
+SIMULTANEOUS = (1688, 3789, 6676, 7795)
+
+pytestmark = pytest.mark.slow
+
+
+def _draw(plant, sc, indices):
+    one = [
+        ji.sample_trials(SEED, 1, plant.trial_ranges(), 0.15, sc.translate, sc.rotate, start=i)
+        for i in indices
+    ]
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *one)
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return MJXPlant.create()
+
+
+def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant):
+    runs = [
+        (ji.get_scenario("rotational"), _draw(plant, ji.get_scenario("rotational"), ROTATIONAL)),
+        (
+            ji.get_scenario("simultaneous"),
+            _draw(plant, ji.get_scenario("simultaneous"), SIMULTANEOUS),
+        ),
+    ]
+    out, _ = runner.run_scenarios(plant, ji.paper_gains(), runs, ji.Horizon(30.0))
+    for (sc, _), (trace, finite) in zip(runs, out, strict=True):
+        assert finite.all(), f"{sc.name}: non-finite trials {np.nonzero(~finite)[0]}"
+        margin = trace.limit_margin.min(axis=1)
+        assert (margin >= LIMIT_HIT_MARGIN).all(), f"{sc.name}: joint-limit margins {margin}"
+        # (The paper gains' simultaneous θ_t ends above its start on average, biased
+        # by p̂_c through (19): docs/STUDIES.md §1.5; it is not required here.)
+        for name in ("theta_k", "pc_error"):
+            x = getattr(trace, name)
+            assert (x[:, -1] <= x[:, 0]).all(), f"{sc.name} {name}: {x[:, 0]} -> {x[:, -1]}"
+
+
+def test_paper_loop_still_diverges_on_trial_460(plant):
+    sc = ji.get_scenario("rotational")
+    trials = _draw(plant, sc, (460,))
+    _, finite, _ = runner.run(
+        plant, ji.paper_gains(), trials, sc.with_loop("paper"), ji.Horizon(5.0)
+    )
+    assert not finite[0]
