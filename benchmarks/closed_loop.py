@@ -16,7 +16,7 @@ import jax
 import jaxident as ji
 from benchmarks import common
 from jaxident import runner
-from jaxident.cli import make_plant
+from jaxident.plants.factory import make_plant
 
 
 def bench(

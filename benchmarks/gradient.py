@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import jaxident as ji
 from benchmarks import common, step_profile
 from jaxident import controller, ects, kalman
-from jaxident.cli import make_plant
+from jaxident.plants.factory import make_plant
 from jaxident.rollout import CHECKPOINTS
 
 

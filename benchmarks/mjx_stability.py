@@ -18,10 +18,7 @@ the command, a sampled loop of gain ≈ α_τ·D that exceeds 1 in some grasps.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
-
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 
 import jax
 import jax.numpy as jnp
@@ -29,7 +26,7 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import controller, metrics
-from jaxident.cli import enable_compilation_cache
+from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.plants.mjx import MJXPlant
 from jaxident.scenarios import get_scenario
 from jaxident.trials import sample_trials

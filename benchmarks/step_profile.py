@@ -20,7 +20,7 @@ from pathlib import Path
 import jaxident as ji
 from benchmarks import common
 from jaxident import runner
-from jaxident.cli import make_plant
+from jaxident.plants.factory import make_plant
 
 # HLO ops that launch no kernel of their own.
 _FREE = {

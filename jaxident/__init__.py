@@ -1,11 +1,16 @@
-"""jaxident: identify 2-DOF articulated objects by dual-arm manipulation, in JAX."""
+"""jaxident: identify 2-DOF articulated objects by dual-arm manipulation, in JAX.
 
-import os as _os
+Importing the package changes one piece of global state: unless ``XLA_FLAGS``
+is already set or ``JAXIDENT_NO_XLA_FLAGS=1``, it sets
+``XLA_FLAGS=--xla_cpu_enable_concurrency_optimized_scheduler=false``
+(jaxlib 0.10 on a CPU deadlocks on large vmapped MJX batches otherwise;
+`jaxident.jaxconfig` says more). It selects no matplotlib backend and turns on
+no compilation cache; the ``jaxident`` command does the latter.
+"""
 
-# jaxlib 0.10 on CPU deadlocks on large vmapped MJX batches with the
-# concurrency-optimised scheduler; turn it off unless the user chose flags.
-if "XLA_FLAGS" not in _os.environ:
-    _os.environ["XLA_FLAGS"] = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+from jaxident import jaxconfig as _jaxconfig
+
+_jaxconfig.apply_default_xla_flags()
 
 from jaxident.rollout import Horizon, rollout  # noqa: E402
 from jaxident.scenarios import SCENARIOS, Scenario, get_scenario  # noqa: E402

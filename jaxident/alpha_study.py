@@ -6,13 +6,12 @@ one compilation for the whole grid) and reports, per α, the identification
 error at 25 s and the peak joint speed. ``--tuned DIR/tuned.json`` adds the
 α found by gradient (`jaxident tune --free ...,alpha`) as one more point,
 evaluated with the sweep's other gains so that only α differs.
+
+Command line: `jaxident.cli.alpha`.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,10 +20,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxident.argtypes import positive_int
 from jaxident.report import REPORT_TIME_S, report_index
 from jaxident.rollout import Horizon, all_finite, rollout
-from jaxident.scenarios import Scenario, get_scenario
+from jaxident.scenarios import Scenario
 from jaxident.types import Gains, TrialParams, paper_gains
 
 
@@ -95,9 +93,6 @@ def alpha_sweep(
 
 def plot(path: Path, scenario: Scenario, sweep: dict, tuned: dict | None, title: str) -> None:
     """Identification error at 25 s and peak joint speed against α."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     a = np.asarray(sorted(sweep))
@@ -126,62 +121,3 @@ def plot(path: Path, scenario: Scenario, sweep: dict, tuned: dict | None, title:
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
-
-
-def add_parser(subparsers) -> argparse.ArgumentParser:
-    p = subparsers.add_parser(
-        "alpha",
-        help="sweep the ECTS linking number α and plot error and joint speed against it",
-        description=__doc__.splitlines()[0],
-    )
-    p.add_argument("--plant", choices=["analytic", "mjx"], default="mjx")
-    p.add_argument("--scenario", default="simultaneous")
-    p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
-    p.add_argument("--trials", type=positive_int, default=64, help="trials per α")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--horizon", type=float, default=30.0)
-    p.add_argument("--gains", type=Path, default=None, help="other gains (JSON; default paper)")
-    p.add_argument("--tuned", type=Path, default=None, help="tuned.json whose α to add")
-    p.add_argument("--out", type=Path, default=Path("results"))
-    return p
-
-
-def main(args) -> int:
-    from jaxident import validation
-    from jaxident.cli import checked_trials, enable_compilation_cache, load_gains, make_plant
-
-    enable_compilation_cache()
-    sc = get_scenario(args.scenario)
-    plant, ranges = make_plant(args.plant, None, 1)
-    gains = load_gains(args.gains)
-    validation.check_gains(gains)
-    trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
-    grid_alphas = np.linspace(0.0, 1.0, args.points).tolist()
-    tuned_alpha = float(load_gains(args.tuned).alpha) if args.tuned is not None else None
-    alphas = grid_alphas + ([tuned_alpha] if tuned_alpha is not None else [])
-    horizon = Horizon(seconds=args.horizon, record_hz=10.0)
-    t0 = time.perf_counter()
-    res = alpha_sweep(plant, sc, trials, alphas, gains, horizon)
-    wall = time.perf_counter() - t0
-    grid = {a: res[a] for a in grid_alphas}
-    tuned = {tuned_alpha: res[tuned_alpha]} if tuned_alpha is not None else None
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    payload = dict(
-        plant=args.plant,
-        scenario=sc.name,
-        trials_per_alpha=args.trials,
-        seed=args.seed,
-        horizon_s=args.horizon,
-        wall_s=wall,
-        sweep={f"{a:.6g}": r for a, r in grid.items()},
-        tuned={f"{a:.6g}": r for a, r in (tuned or {}).items()},
-    )
-    (out / "alpha_sweep.json").write_text(json.dumps(payload, indent=2))
-    title = f"{sc.name}, {args.plant} plant, {args.trials} trials per α"
-    plot(out / "alpha_sweep.png", sc, grid, tuned, title)
-    for a, r in sorted(res.items()):
-        vals = "  ".join(f"{k} {v:.4g}" for k, v in r.items() if v is not None)
-        print(f"α {a:.3f}{' (tuned)' if a == tuned_alpha else ''}: {vals}")
-    print(f"{wall:.1f} s; wrote {out}/alpha_sweep.json and {out}/alpha_sweep.png")
-    return 0

@@ -179,3 +179,27 @@ def _sampler(ranges: TrialRanges, initial_error: float, dtype):
             return jax.vmap(one)(indices)
 
     return jax.jit(draw)
+
+
+def checked_trials(plant, ranges: TrialRanges, scenario, seed: int, n: int, initial_error=0.15):
+    """A scenario's randomized trials, validated and accepted by the plant.
+
+    Args:
+      plant: a `jaxident.plants.base.Plant`; its ``check_trials`` hook refuses
+        trials it cannot run (on the MJX plant: grasps the arms cannot reach).
+      ranges: where the trials are drawn from.
+      scenario: a `jaxident.scenarios.Scenario`; a DOF it does not estimate
+        starts exact.
+      seed, n, initial_error: as for `sample_trials`.
+
+    Raises:
+      ValueError: for invalid or (on that plant) impossible trials, naming the fix.
+    """
+    from jaxident import validation
+
+    trials = sample_trials(
+        seed, n, ranges, initial_error, estimate_t=scenario.translate, estimate_k=scenario.rotate
+    )
+    validation.check_trials(trials)
+    plant.check_trials(trials)
+    return trials

@@ -13,14 +13,11 @@ from __future__ import annotations
 
 import os
 import pathlib
-import sys
 
 import jax
 import pytest
 
 _REPO = pathlib.Path(__file__).resolve().parents[1]
-if str(_REPO) not in sys.path:  # `from benchmarks import numpy_ref` from any cwd
-    sys.path.insert(0, str(_REPO))
 
 jax.config.update(
     "jax_compilation_cache_dir",

@@ -1,8 +1,8 @@
-"""The MuJoCo-C baselines (benchmarks/mujoco_c.py) identify what the JAX MJX rollout does.
+"""The MuJoCo-C baselines (`jaxident.testing.mujoco_c`) identify what the JAX MJX rollout does.
 
 Same trials, same gains, noise off on both sides (σ_f = σ_τ = 0). The JAX
 side is `jaxident.rollout` on `MJXPlant` (float32 MJX); the baselines are
-MuJoCo C (float64) with the NumPy controller of `benchmarks/numpy_ref.py`.
+MuJoCo C (float64) with the NumPy controller of `jaxident.testing.numpy_ref`.
 
 Tolerances. The two plants differ by (i) float32 against float64 and (ii) the
 weld's reference acceleration, which in MuJoCo C carries a J̇·v term that MJX
@@ -22,9 +22,6 @@ more than ten times the tolerance, so that the comparison says something
 about the identification.
 """
 
-import os
-
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 
 import dataclasses  # noqa: E402
 
@@ -33,9 +30,9 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import jaxident as ji  # noqa: E402
-from benchmarks import mujoco_c as mc  # noqa: E402
 from jaxident import models, runner  # noqa: E402
 from jaxident.plants.mjx import MJXPlant  # noqa: E402
+from jaxident.testing import mujoco_c as mc  # noqa: E402
 from jaxident.trials import TrialRanges  # noqa: E402
 
 _N_TRIALS = 2
@@ -53,7 +50,7 @@ def _plant(settle_steps: int) -> MJXPlant:
 
 
 def _ranges(plant: MJXPlant) -> TrialRanges:
-    """The ranges of `jaxident.cli.make_plant("mjx", …)`: the plant's nominal grasps."""
+    """The ranges of `jaxident.plants.factory.make_plant("mjx", …)`: the plant's nominal grasps."""
     return plant.trial_ranges()
 
 

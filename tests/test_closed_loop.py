@@ -27,12 +27,12 @@ import numpy as np
 import pytest
 
 import jaxident
-from benchmarks import numpy_ref as nr
-from jaxident import controller
+from jaxident import controller, jaxconfig
 from jaxident.geometry import so3_exp
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon, rollout
 from jaxident.scenarios import Scenario
+from jaxident.testing import numpy_ref as nr
 from jaxident.trials import TrialRanges
 from jaxident.types import Gains, ObjectParams, TrialParams
 
@@ -367,9 +367,7 @@ _BIT_IDENTITY_SCRIPT = textwrap.dedent(
 def test_rollout_batch_bit_identical_without_fma():
     """With FMA contraction unavailable to XLA, batch size changes nothing at all."""
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (
-        "--xla_cpu_enable_concurrency_optimized_scheduler=false --xla_cpu_max_isa=AVX"
-    )
+    env["XLA_FLAGS"] = jaxconfig.xla_flags("--xla_cpu_max_isa=AVX")
     env.pop("JAX_ENABLE_X64", None)
     res = subprocess.run(
         [sys.executable, "-c", _BIT_IDENTITY_SCRIPT],

@@ -1,7 +1,7 @@
 """Every formula of the core against the independent NumPy reference.
 
 Seeded random inputs, batched through `jax.vmap`, in float64 (the ``x64``
-fixture); the reference is `benchmarks.numpy_ref`, written separately from
+fixture); the reference is `jaxident.testing.numpy_ref`, written separately from
 docs/ALGORITHM.md. G (7) and v_s (5) are also checked against finite
 differences of two rigidly moving end-effectors.
 """
@@ -13,9 +13,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from benchmarks import numpy_ref as nr
 from jaxident import adaptive, controller, ects, geometry, kalman, kinematics
 from jaxident.scenarios import SIMULTANEOUS, Scenario
+from jaxident.testing import numpy_ref as nr
 from jaxident.types import CtrlState, Gains, Measurement, paper_gains
 
 pytestmark = pytest.mark.usefixtures("x64")

@@ -19,9 +19,9 @@ import pytest
 import scipy.integrate
 import scipy.linalg
 
-from benchmarks import numpy_ref as nr
 from jaxident import kalman
 from jaxident.geometry import skew
+from jaxident.testing import numpy_ref as nr
 
 pytestmark = pytest.mark.usefixtures("x64")
 

@@ -29,7 +29,8 @@ import numpy as np
 import pytest
 
 import jaxident
-from jaxident.cli import make_plant
+from jaxident import jaxconfig
+from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon, rollout
 
 # Central differences in u = log p with step 1e-4. Measured in float64, the
@@ -47,7 +48,7 @@ _N_TRIALS = 2
 _HORIZON = Horizon(0.1, record_hz=100)  # 10 checkpointed periods of 10 control steps
 _SHORT = Horizon(0.02, record_hz=100)  # 2 periods: the float32 finiteness check
 
-_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
+_FLAG = jaxconfig.CPU_XLA_FLAGS
 
 
 def _plant_and_trials(dtype):

@@ -1,10 +1,7 @@
 """The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs."""
 
-import os
-
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
-
 import dataclasses  # noqa: E402
+import os
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import textwrap  # noqa: E402
@@ -15,7 +12,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from jaxident import models  # noqa: E402
+from jaxident import jaxconfig, models  # noqa: E402
 from jaxident.plants.mjx import MJXPlant, check_reachable  # noqa: E402
 from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
 
@@ -291,7 +288,7 @@ def test_runs_under_x64_and_in_big_batches():
         print("ok")
         """
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_enable_concurrency_optimized_scheduler=false")
+    env = dict(os.environ, XLA_FLAGS=jaxconfig.CPU_XLA_FLAGS)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800
     )

@@ -1,8 +1,5 @@
 """The dual-arm MJCF: loading, checking, and the per-trial model fields."""
 
-import os
-
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
 
 import pathlib  # noqa: E402
 

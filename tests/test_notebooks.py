@@ -5,6 +5,8 @@ from pathlib import Path
 
 import pytest
 
+from jaxident import jaxconfig
+
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 
 
@@ -23,7 +25,7 @@ def test_notebook_runs_small(name, tmp_path, monkeypatch):
     monkeypatch.setenv("JAXIDENT_NB_SMALL", "1")
     monkeypatch.setenv(
         "XLA_FLAGS",
-        os.environ.get("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false"),
+        os.environ.get("XLA_FLAGS", jaxconfig.CPU_XLA_FLAGS),
     )
     nb = nbformat.read(NOTEBOOKS / name, as_version=4)
     nbclient.NotebookClient(

@@ -1,11 +1,11 @@
-"""Self-checks of the NumPy reference implementation (benchmarks/numpy_ref.py)."""
+"""Self-checks of the NumPy reference implementation (`jaxident.testing.numpy_ref`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from benchmarks import numpy_ref as nr
+from jaxident.testing import numpy_ref as nr
 
 B = 7  # batch size of the random checks
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxident as ji
-from jaxident import runner
+from jaxident import jaxconfig, runner
 from jaxident.plants.analytic import AnalyticPlant
 
 _PLANT = AnalyticPlant()
@@ -85,10 +85,7 @@ _SHARDED = textwrap.dedent(
 
 def test_sharded_over_four_host_devices_matches_one_device():
     env = dict(os.environ)
-    env["XLA_FLAGS"] = (
-        "--xla_force_host_platform_device_count=4 "
-        "--xla_cpu_enable_concurrency_optimized_scheduler=false"
-    )
+    env["XLA_FLAGS"] = jaxconfig.xla_flags("--xla_force_host_platform_device_count=4")
     env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run(
         [sys.executable, "-c", _SHARDED], env=env, capture_output=True, text=True, timeout=600

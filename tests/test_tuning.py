@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from jaxident import tuning
+from jaxident import gains_io, tuning
+from jaxident.cli import tune as cli_tune
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
@@ -250,7 +251,7 @@ def test_start_gains_file_is_where_the_run_starts(tmp_path):
     path = tmp_path / "tuned.json"
     path.write_text(json.dumps({"tuned": {"gamma_t": 2500.0, "Q": (5.0 * np.eye(3)).tolist()}}))
     args = cli.build_parser().parse_args(["tune", "--start-gains", str(path), "--steps", "1"])
-    cfg = tuning.config_from_args(args)
+    cfg = cli_tune.config_from_args(args)
     g = tuning.gains_from_json(cfg.start_gains)
     assert float(g.gamma_t) == 2500.0 and float(g.Q[1, 1]) == 5.0
     assert float(g.gamma_k) == float(paper_gains().gamma_k)  # not in the file: the paper's
@@ -260,14 +261,14 @@ def test_start_gains_file_is_where_the_run_starts(tmp_path):
     assert abs(float(res.u["gamma_t"]) - np.log(2500.0)) < 2 * _cfg().lr  # one Adam step away
     path.write_text(json.dumps({"tuned": {"gamma_z": 1.0}}))
     with pytest.raises(ValueError, match=r"unknown gains \['gamma_z'\]; valid: .*gamma_t"):
-        cli.load_gains(path)
+        gains_io.load_gains(path)
 
 
 def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
     from jaxident import cli
 
     args = cli.build_parser().parse_args(["tune", "--checkpoint", "step"])
-    cfg = tuning.config_from_args(args)
+    cfg = cli_tune.config_from_args(args)
     assert cfg.checkpoint == "step"
     assert tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
     saved = cfg.to_json()

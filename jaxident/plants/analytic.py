@@ -126,6 +126,9 @@ class AnalyticPlant:
             k=mm(state.R2, state.obj.k_e2),
         )
 
+    def check_trials(self, trials: TrialParams) -> None:
+        """Every valid trial can run on the analytic plant: nothing to refuse."""
+
     def wrench(self, state: AnalyticState) -> tuple[Array, Array]:
         """Noise-free wrist wrenches (rows: surface, rod), world frame."""
         obj = state.obj

@@ -494,6 +494,10 @@ class MJXPlant:
             p_c=d.xanchor[ids.hinge_jnt], t=d.xaxis[ids.slide_jnt], k=d.xaxis[ids.hinge_jnt]
         )
 
+    def check_trials(self, trials: TrialParams) -> None:
+        """Refuse trials whose grasps the arms cannot reach (`check_reachable`)."""
+        check_reachable(self, trials)
+
     def weld_error(self, state: PlantState) -> Array:
         """Distance [m] between the rod's grasp site and the rod end-effector."""
         d = state.data

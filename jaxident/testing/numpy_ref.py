@@ -1,9 +1,9 @@
 """Independent NumPy reference of the jaxident algorithm.
 
-Written from ``docs/ALGORITHM.md`` and the paper's equations
-(``EQUATIONS.md``), not from the JAX code, so that the tests can compare the
-two. Every function is vectorised over arbitrary leading batch axes ``...``
-and works in float64 with plain NumPy.
+Written from ``docs/ALGORITHM.md`` and the paper's equations (1)–(18), not
+from the JAX code, so that the tests can compare the two. Every function is
+vectorised over arbitrary leading batch axes ``...`` and works in float64 with
+plain NumPy.
 
 Conventions: index 1 is the rod arm, 2 the surface arm; twists are
 ``[linear; angular]``; vectors are world-frame unless suffixed ``_e2``.

@@ -1,59 +1,27 @@
-"""Command line: ``jaxident reproduce``, ``jaxident tune`` and ``jaxident alpha``.
-
-Benchmarks run as ``python -m benchmarks.NAME`` from a checkout.
-"""
+"""``jaxident reproduce``: the paper's experiments (Sec. V), figures and a summary."""
 
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import time
 from pathlib import Path
 
-from jaxident.argtypes import positive_float, positive_int
+from jaxident.cli import options
+from jaxident.cli.options import positive_float, positive_int
 
 DEFAULT_SCENARIOS = "translational,rotational,simultaneous"
 
 
-def enable_compilation_cache(path: str | None = None) -> None:
-    """Turn on JAX's persistent compilation cache so a second run does not recompile."""
-    import jax
-
-    path = (
-        path
-        or os.environ.get("JAXIDENT_CACHE_DIR")
-        or str(Path.home() / ".cache" / "jaxident" / "jax")
-    )
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error and exit code 2."""
-
-    def error(self, message):
-        sys.stderr.write(f"{self.prog}: error: {message}\n")
-        raise SystemExit(2)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="jaxident", description=__doc__)
-    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-
+def add_parser(sub) -> argparse.ArgumentParser:
+    """Add ``reproduce`` to the ``jaxident`` subcommands."""
     r = sub.add_parser(
         "reproduce",
         help="run the paper's three experiments and write figures and a summary",
         description="Run the paper's experiments (Sec. V) on randomized trials and write "
         "summary.json, summary.md and one PNG per scenario into --out.",
     )
-    r.add_argument(
-        "--plant",
-        choices=["analytic", "mjx"],
-        default="analytic",
-        help="plant to run on (default: analytic, the paper's kinetostatic model)",
-    )
+    options.add_plant(r)
     r.add_argument(
         "--trials",
         type=positive_int,
@@ -101,14 +69,12 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default: results)"
     )
-    from jaxident import alpha_study, tuning
-
-    tuning.add_parser(sub)
-    alpha_study.add_parser(sub)
-    return p
+    r.set_defaults(run=run)
+    return r
 
 
-def _scenario_list(text: str):
+def scenario_list(text: str):
+    """Scenarios from ``"a,b"``; 'simultaneous' brings the diagnostic 'simultaneous_true_pc'."""
     from jaxident.scenarios import get_scenario
 
     names = [s.strip() for s in text.split(",") if s.strip()]
@@ -119,68 +85,24 @@ def _scenario_list(text: str):
     return [get_scenario(n) for n in names]
 
 
-def make_plant(name: str, control_hz: float | None, sensors: int):
-    """The plant and the trial ranges it is comfortable with."""
-    from jaxident.trials import TrialRanges
-
-    if name == "analytic":
-        from jaxident.plants.analytic import AnalyticPlant
-
-        dt = 1.0 / (control_hz or 1000.0)
-        return AnalyticPlant(dt=dt, n_sensors=sensors), TrialRanges()
-    from jaxident.plants.mjx import MJXPlant
-
-    kw = {} if control_hz is None else {"dt": 1.0 / control_hz}
-    plant = MJXPlant.create(n_sensors=sensors, **kw)
-    ranges = plant.trial_ranges()
-    return plant, ranges
-
-
-def checked_trials(plant, ranges, scenario, seed: int, n: int, initial_error: float = 0.15):
-    """A scenario's randomized trials, validated (and, on the MJX plant, reachable)."""
-    from jaxident import validation
-    from jaxident.trials import sample_trials
-
-    trials = sample_trials(
-        seed, n, ranges, initial_error, estimate_t=scenario.translate, estimate_k=scenario.rotate
-    )
-    validation.check_trials(trials)
-    if hasattr(plant, "solve_ik"):
-        from jaxident.plants.mjx import check_reachable
-
-        check_reachable(plant, trials)
-    return trials
-
-
-def load_gains(path: Path | None):
-    """Paper gains, overridden by the ``tuned``, ``gains`` (or top-level) entries of a JSON file."""
-    from jaxident.tuning import gains_from_json
-    from jaxident.types import paper_gains
-
-    if path is None:
-        return paper_gains()
-    data = json.loads(Path(path).read_text())
-    try:
-        return gains_from_json(data.get("tuned", data.get("gains", data)))
-    except ValueError as e:
-        raise ValueError(f"{path}: {e}") from None
-
-
-def reproduce(args) -> int:
+def run(args) -> int:
+    """Run ``jaxident reproduce`` with parsed arguments; 0 if every trial stayed finite."""
     import numpy as np
 
     from jaxident import report, runner, validation
+    from jaxident.jaxconfig import enable_compilation_cache
+    from jaxident.plants.factory import make_plant
     from jaxident.rollout import Horizon
+    from jaxident.trials import checked_trials
 
+    gains = options.gains_file(args.gains, "--gains")
+    out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    scenarios = _scenario_list(args.scenarios)
+    scenarios = scenario_list(args.scenarios)
     plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
-    gains = load_gains(args.gains)
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
     validation.check_rates(plant.dt, horizon.seconds, horizon.record_hz)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
 
     header = {
         "plant": args.plant,
@@ -233,27 +155,3 @@ def reproduce(args) -> int:
         f"{out}/summary.md and {len(scenarios)} figures"
     )
     return 0 if all(s["all_finite"] for s in summaries.values()) else 1
-
-
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        if args.command == "reproduce":
-            return reproduce(args)
-        if args.command == "tune":
-            from jaxident import tuning
-
-            return tuning.main(args)
-        if args.command == "alpha":
-            from jaxident import alpha_study
-
-            return alpha_study.main(args)
-    except ValueError as e:
-        sys.stderr.write(f"jaxident {args.command}: error: {e}\n")
-        return 2
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,0 +1,137 @@
+"""What the ``jaxident`` subcommands share: argparse value types, common options,
+and the checks of the files and directories a user names.
+
+Every file a user names goes through one of `read_json_file`, `output_dir` or
+`existing_dir`: a missing, unreadable or malformed file becomes a `UsageError`
+(one line naming the option, the file and the fix; `jaxident.cli.main` prints
+it and exits with code 2), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from jaxident.plants.factory import PLANTS
+
+
+class UsageError(ValueError):
+    """A command-line input the user must fix; the message says how."""
+
+
+def positive_int(s: str) -> int:
+    """An integer > 0, or an argparse error naming the value."""
+    v = int(s)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {s}")
+    return v
+
+
+def positive_float(s: str) -> float:
+    """A float > 0, or an argparse error naming the value."""
+    v = float(s)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {s}")
+    return v
+
+
+def add_plant(p: argparse.ArgumentParser, default: str = "analytic") -> None:
+    """``--plant {analytic,mjx}``."""
+    p.add_argument(
+        "--plant",
+        choices=list(PLANTS),
+        default=default,
+        help="plant to run on (default: %(default)s; analytic is the paper's kinetostatic model)",
+    )
+
+
+def read_json_file(path: Path, option: str, what: str) -> Any:
+    """The parsed JSON of a file the user named.
+
+    Args:
+      path: the file.
+      option: the option that named it (e.g. ``"--gains"``), for the message.
+      what: what the file should be (e.g. ``"a gains JSON file such as
+        DIR/tuned.json from 'jaxident tune'"``), for the fix.
+
+    Raises:
+      UsageError: if the file is missing, a directory, unreadable or not valid JSON.
+    """
+    path = Path(path)
+    fix = f"give {option} {what}"
+    if not path.exists():
+        raise UsageError(f"{option} {path}: no such file; {fix}")
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a directory, not a file; {fix}")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise UsageError(f"{option} {path}: cannot be read ({reason}); {fix}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise UsageError(
+            f"{option} {path}: not valid JSON (line {e.lineno}, column {e.colno}: {e.msg}); {fix}"
+        ) from None
+
+
+def output_dir(path: Path, option: str = "--out") -> Path:
+    """An output directory the user named, created if missing and checked writable.
+
+    Raises:
+      UsageError: if it is a file, cannot be created or is not writable.
+    """
+    path = Path(path)
+    fix = f"give {option} a writable directory (it is created if missing)"
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: exists and is not a directory; {fix}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot be created ({e.strerror or e}); {fix}") from None
+    if not os.access(path, os.W_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: is not writable; {fix}")
+    return path
+
+
+def existing_dir(path: Path, option: str, what: str) -> Path:
+    """A directory the user named that must already exist (e.g. a run to resume).
+
+    Raises:
+      UsageError: if it is missing, not a directory or unreadable.
+    """
+    path = Path(path)
+    fix = f"give {option} {what}"
+    if not path.exists():
+        raise UsageError(f"{option} {path}: no such directory; {fix}")
+    if not path.is_dir():
+        raise UsageError(f"{option} {path}: is not a directory; {fix}")
+    if not os.access(path, os.R_OK | os.X_OK):
+        raise UsageError(f"{option} {path}: is not readable; {fix}")
+    return path
+
+
+GAINS_FILE = "a gains JSON file (e.g. DIR/tuned.json written by 'jaxident tune')"
+
+
+def gains_file(path: Path | None, option: str = "--gains"):
+    """The gains of a file the user named (paper gains for None), checked at the boundary.
+
+    Raises:
+      UsageError: for a file problem or gains the file cannot hold.
+    """
+    from jaxident import gains_io
+
+    if path is None:
+        from jaxident.types import paper_gains
+
+        return paper_gains()
+    data = read_json_file(path, option, GAINS_FILE)
+    try:
+        return gains_io.gains_from_file_data(data)
+    except ValueError as e:
+        raise UsageError(f"{option} {path}: {e}; give {option} {GAINS_FILE}") from None

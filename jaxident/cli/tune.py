@@ -1,0 +1,174 @@
+"""``jaxident tune``: tune the gains by Adam through the closed loop (docs/TUNING.md)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from jaxident.cli import options
+from jaxident.cli.options import positive_float, positive_int
+from jaxident.rollout import CHECKPOINTS, Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.tuning import checkpoint
+from jaxident.tuning.loss import LossConfig
+from jaxident.tuning.optimise import TuneConfig, tune
+from jaxident.tuning.params import DEFAULT_FREE, TUNABLE, parse_free
+from jaxident.tuning.report import gains_json, write_report
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    """Add ``tune`` to the ``jaxident`` subcommands."""
+    d = TuneConfig()
+    L = LossConfig()
+    p = subparsers.add_parser(
+        "tune",
+        help="tune the gains by gradient descent through the closed loop",
+        description="Tune the gains by Adam on a loss of the identification errors over "
+        "freshly randomized trials (docs/TUNING.md); writes DIR/tuned.json, "
+        "DIR/loss_curve.png and a before/after figure, and checkpoints every step.",
+    )
+    options.add_plant(p, d.plant)
+    p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
+    p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
+    p.add_argument(
+        "--batch", type=positive_int, default=d.batch, help="trials per step (default: %(default)s)"
+    )
+    p.add_argument(
+        "--free",
+        default=",".join(DEFAULT_FREE),
+        help=f"comma-separated free gains out of {','.join(TUNABLE)} (default: %(default)s)",
+    )
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--out", type=Path, default=Path("tuned"))
+    p.add_argument("--resume", action="store_true", help="continue the run in --out")
+    p.add_argument(
+        "--start-gains",
+        type=Path,
+        default=None,
+        help="start from these gains (a JSON file such as another run's tuned.json) instead "
+        "of the paper's",
+    )
+    p.add_argument(
+        "--horizon", type=positive_float, default=d.horizon, help="seconds (default: %(default)s)"
+    )
+    p.add_argument("--record-hz", type=positive_float, default=d.record_hz)
+    p.add_argument("--control-hz", type=positive_float, default=None)
+    p.add_argument("--sensors", type=int, choices=[1, 2], default=d.sensors)
+    p.add_argument("--initial-error", type=float, default=d.initial_error)
+    p.add_argument("--val-every", type=positive_int, default=d.val_every)
+    p.add_argument("--val-trials", type=positive_int, default=d.val_trials)
+    p.add_argument(
+        "--patience",
+        type=positive_int,
+        default=d.patience,
+        help="validations without improvement before stopping",
+    )
+    p.add_argument("--lr", type=positive_float, default=d.lr)
+    p.add_argument("--clip", type=positive_float, default=d.clip)
+    p.add_argument(
+        "--truncate-every",
+        type=positive_int,
+        default=None,
+        help="truncated backprop every K recording periods",
+    )
+    p.add_argument(
+        "--checkpoint",
+        choices=CHECKPOINTS,
+        default=d.checkpoint,
+        help="what reverse mode recomputes: each recording period (default), also each "
+        "control step (faster on a GPU at batches of ~16k, slower on a CPU), or nothing",
+    )
+    p.add_argument("--w-theta", type=float, default=L.w_theta)
+    p.add_argument("--w-pc", type=float, default=L.w_pc)
+    p.add_argument("--time-power", type=float, default=L.time_power)
+    p.add_argument("--w-force", type=float, default=L.w_force)
+    p.add_argument("--force-ratio", type=positive_float, default=L.force_ratio)
+    p.add_argument("--w-qdot", type=float, default=L.w_qdot)
+    p.add_argument("--qdot-ratio", type=positive_float, default=L.qdot_ratio)
+    p.set_defaults(run=run)
+    return p
+
+
+def config_from_args(args) -> TuneConfig:
+    """The run configuration from parsed arguments (validates ``--free`` and the scenario)."""
+    get_scenario(args.scenario)
+    loss = LossConfig(
+        w_theta=args.w_theta,
+        w_pc=args.w_pc,
+        time_power=args.time_power,
+        w_force=args.w_force,
+        force_ratio=args.force_ratio,
+        w_qdot=args.w_qdot,
+        qdot_ratio=args.qdot_ratio,
+    )
+    start = None
+    if args.start_gains is not None:
+        start = gains_json(options.gains_file(args.start_gains, "--start-gains"))
+    return TuneConfig(
+        start_gains=start,
+        plant=args.plant,
+        scenario=args.scenario,
+        steps=args.steps,
+        batch=args.batch,
+        free=parse_free(args.free),
+        seed=args.seed,
+        horizon=args.horizon,
+        record_hz=args.record_hz,
+        control_hz=args.control_hz,
+        sensors=args.sensors,
+        initial_error=args.initial_error,
+        lr=args.lr,
+        clip=args.clip,
+        val_every=args.val_every,
+        val_trials=args.val_trials,
+        patience=args.patience,
+        truncate_every=args.truncate_every,
+        checkpoint=args.checkpoint,
+        loss=loss,
+    )
+
+
+def run_directory(args) -> Path:
+    """``--out`` checked: with ``--resume`` it must hold a run, else it is created.
+
+    Raises:
+      UsageError: naming the directory and the fix.
+    """
+    if args.resume:
+        out = options.existing_dir(args.out, "--out", "the directory of the run to resume")
+        if not checkpoint.exists(out):
+            raise options.UsageError(
+                f"--out {out}: holds no tuning checkpoint to resume; run without --resume "
+                "to start a new run there"
+            )
+        options.read_json_file(
+            out / checkpoint.CONFIG_FILE, "--out", "a run directory written by 'jaxident tune'"
+        )
+        return out
+    return options.output_dir(args.out, "--out")
+
+
+def run(args) -> int:
+    """``jaxident tune``: run (or resume) the optimiser loop and write the report."""
+    from jaxident.jaxconfig import enable_compilation_cache
+    from jaxident.plants.factory import make_plant
+
+    cfg = config_from_args(args)
+    out = run_directory(args)
+    enable_compilation_cache()
+    plant, ranges = make_plant(cfg.plant, cfg.control_hz, cfg.sensors)
+    Horizon(cfg.horizon, cfg.record_hz).layout(plant.dt)  # fail early on bad rates
+    print(
+        f"tuning {', '.join(cfg.free)} on {cfg.scenario} ({cfg.plant} plant): {cfg.steps} steps "
+        f"× {cfg.batch} trials × {cfg.horizon:g} s; validation {cfg.val_trials} trials every "
+        f"{cfg.val_every} steps; checkpoints in {out}",
+        flush=True,
+    )
+    log = lambda s: print(s, flush=True)
+    res = tune(cfg, plant, ranges, out=out, resume=args.resume, log=log)
+    write_report(out, cfg, plant, ranges, res, log=log)
+    print(f"wrote {out}/tuned.json, {out}/loss_curve.png, {out}/{cfg.scenario}_before_after.png")
+    if res.nonfinite_skipped:
+        print(f"WARNING: {res.nonfinite_skipped} non-finite step(s) were skipped", file=sys.stderr)
+    return 0

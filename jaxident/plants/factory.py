@@ -1,0 +1,38 @@
+"""Plants by name, with the trial ranges each is comfortable with."""
+
+from __future__ import annotations
+
+from jaxident.plants.base import Plant
+from jaxident.trials import TrialRanges
+
+PLANTS = ("analytic", "mjx")
+
+
+def make_plant(name: str, control_hz: float | None = None, sensors: int = 1):
+    """The plant called ``name`` and its `TrialRanges`.
+
+    Args:
+      name: ``"analytic"`` (the paper's kinetostatic model) or ``"mjx"``.
+      control_hz: control rate (default: 1000 Hz on the analytic plant, the
+        MJX plant's own default on mjx).
+      sensors: wrist force/torque sensors, 1 or 2.
+
+    Returns:
+      ``(plant, ranges)``.
+
+    Raises:
+      ValueError: for an unknown name.
+    """
+    if name == "analytic":
+        from jaxident.plants.analytic import AnalyticPlant
+
+        dt = 1.0 / (control_hz or 1000.0)
+        plant: Plant = AnalyticPlant(dt=dt, n_sensors=sensors)
+        return plant, TrialRanges()
+    if name == "mjx":
+        from jaxident.plants.mjx import MJXPlant
+
+        kw = {} if control_hz is None else {"dt": 1.0 / control_hz}
+        plant = MJXPlant.create(n_sensors=sensors, **kw)
+        return plant, plant.trial_ranges()
+    raise ValueError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")

@@ -1,0 +1,154 @@
+"""The tuning loss: time-weighted identification errors and peak penalties (docs/TUNING.md).
+
+The gradient flows through the whole closed loop (plant, Kalman filter,
+adaptive laws, ECTS), one `jax.checkpoint`-ed recording period at a time,
+optionally truncated every K periods.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from jaxident.rollout import Horizon, rollout
+from jaxident.scenarios import Scenario
+from jaxident.tuning.params import from_unconstrained
+from jaxident.types import Gains, Trace, TrialParams
+
+Array = jax.Array
+
+
+@dataclasses.dataclass(frozen=True)
+class LossConfig:
+    """Weights of the tuning loss (docs/TUNING.md says why these defaults).
+
+    Attributes:
+      w_theta: weight of θ_t and θ_k [1/rad] (each DOF the scenario estimates).
+      w_pc: weight of ‖p_c − p̂_c‖ [1/m]; 2 makes 1 cm of joint-location error
+        count like 0.02 rad of angle error.
+      time_power: w(t) = (t / T)^time_power; 1: linear, so the initial error
+        (which no gain can change) has no weight and late accuracy counts most.
+      w_force: weight of the peak-wrench penalty
+        relu(mean_i max_t ‖f_i(t)‖ / force_limit − 1)².
+      force_ratio: force_limit = force_ratio × the same batch-mean peak under
+        the starting gains on the validation trials, unless force_limit is set.
+      force_limit: absolute limit [N]; overrides force_ratio.
+      w_qdot: weight of the same penalty on max_t ‖q̇‖_∞ (0: off).
+      qdot_ratio, qdot_limit: as for the force.
+    """
+
+    w_theta: float = 1.0
+    w_pc: float = 2.0
+    time_power: float = 1.0
+    w_force: float = 10.0
+    force_ratio: float = 1.2
+    force_limit: float | None = None
+    w_qdot: float = 0.0
+    qdot_ratio: float = 1.5
+    qdot_limit: float | None = None
+
+
+class Limits(NamedTuple):
+    """Penalty thresholds, traced so that changing them does not recompile."""
+
+    force: Array  # shape=(), N
+    qdot: Array  # shape=(), rad/s or m/s (the plant's joint units)
+
+
+def time_weights(times: Array, power: float) -> Array:
+    """w(t) = (t / T)^power, normalised to sum to 1 over the samples (T: horizon end)."""
+    T = times[-1] + (times[1] - times[0] if times.shape[0] > 1 else 1.0)
+    w = (times / T) ** power if power else jnp.ones_like(times)
+    return w / jnp.sum(w)
+
+
+def trial_errors(trace: Trace, scenario: Scenario, cfg: LossConfig) -> Array:
+    """Per-trial time-weighted error, shape = leading axes of ``trace`` without time."""
+    w = time_weights(trace.time.reshape(-1, trace.time.shape[-1])[0], cfg.time_power)
+    e = cfg.w_pc * trace.pc_error
+    if scenario.translate:
+        e = e + cfg.w_theta * trace.theta_t
+    if scenario.rotate:
+        e = e + cfg.w_theta * trace.theta_k
+    return jnp.sum(e * w, axis=-1)
+
+
+def peaks(trace: Trace) -> tuple[Array, Array]:
+    """Per-trial max over time of ‖f‖ and of ‖q̇‖_∞."""
+    return jnp.max(trace.force_peak, -1), jnp.max(trace.qdot_peak, -1)
+
+
+def batch_loss(
+    trace: Trace, scenario: Scenario, cfg: LossConfig, limits: Limits
+) -> tuple[Array, dict[str, Array]]:
+    """The tuning loss of a batch of traces (leading axis: trials) and its parts."""
+    err = jnp.mean(trial_errors(trace, scenario, cfg))
+    f_pk, qd_pk = peaks(trace)
+    f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
+    pen_f = cfg.w_force * jax.nn.relu(f_mean / limits.force - 1.0) ** 2 if cfg.w_force else 0.0
+    pen_q = cfg.w_qdot * jax.nn.relu(qd_mean / limits.qdot - 1.0) ** 2 if cfg.w_qdot else 0.0
+    loss = err + pen_f + pen_q
+    aux = dict(error=err, force_peak=f_mean, qdot_peak=qd_mean, penalty=pen_f + pen_q)
+    return loss, aux
+
+
+@dataclasses.dataclass(frozen=True)
+class Problem:
+    """Everything static about a tuning problem (hashable: one compile per problem)."""
+
+    plant: Any
+    scenario: Scenario
+    horizon: Horizon
+    free: tuple[str, ...]
+    loss: LossConfig = LossConfig()
+    truncate_every: int | None = None
+    checkpoint: str = "period"
+
+
+def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
+    """Batched rollout (leading trial axis), with the problem's truncation."""
+    fn = lambda tr: rollout(
+        problem.plant,
+        gains,
+        tr,
+        problem.scenario,
+        problem.horizon,
+        checkpoint=problem.checkpoint,
+        truncate_every=problem.truncate_every,
+    )
+    return jax.vmap(fn)(trials)
+
+
+def loss_fn(
+    u: dict[str, Array], fixed: Gains, trials: TrialParams, limits: Limits, problem: Problem
+) -> tuple[Array, dict[str, Array]]:
+    """Loss of the gains ``from_unconstrained(u, fixed)`` on a batch of trials."""
+    gains = from_unconstrained(u, fixed)
+    return batch_loss(traces(problem, gains, trials), problem.scenario, problem.loss, limits)
+
+
+def trial_loss(u: dict[str, Array], fixed: Gains, trial: TrialParams, problem: Problem) -> Array:
+    """Loss of one (unbatched) trial without the batch-level penalties."""
+    gains = from_unconstrained(u, fixed)
+    tr = rollout(
+        problem.plant,
+        gains,
+        trial,
+        problem.scenario,
+        problem.horizon,
+        checkpoint=problem.checkpoint,
+        truncate_every=problem.truncate_every,
+    )
+    return trial_errors(tr, problem.scenario, problem.loss)
+
+
+def value_and_grad(problem: Problem) -> Callable:
+    """``f(u, fixed, trials, limits) -> ((loss, aux), grad_u)`` (not jitted)."""
+    return jax.value_and_grad(
+        lambda u, fixed, trials, limits: loss_fn(u, fixed, trials, limits, problem),
+        has_aux=True,
+    )

@@ -1,0 +1,275 @@
+"""The optimiser loop of ``jaxident tune``: Adam on the unconstrained gains (docs/TUNING.md).
+
+Training minibatches are fresh randomized trials every step; a validation
+set decides the best parameters and early stopping; the run checkpoints
+after every step (`jaxident.tuning.checkpoint`) and can resume.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from jaxident.gains_io import gains_from_json
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.trials import sample_trials
+from jaxident.tuning import checkpoint
+from jaxident.tuning.checkpoint import to_jax, to_numpy
+from jaxident.tuning.loss import Limits, LossConfig, Problem, loss_fn, value_and_grad
+from jaxident.tuning.params import DEFAULT_FREE, to_unconstrained
+from jaxident.types import Gains, TrialParams, paper_gains
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """What a tuning run is; a resumed run must match it (except ``steps``)."""
+
+    plant: str = "analytic"
+    scenario: str = "simultaneous"
+    steps: int = 100
+    batch: int = 8
+    free: tuple[str, ...] = DEFAULT_FREE
+    seed: int = 0
+    horizon: float = 30.0
+    record_hz: float = 10.0
+    control_hz: float | None = None
+    sensors: int = 1
+    initial_error: float = 0.15
+    lr: float = 0.05
+    clip: float = 1.0
+    val_every: int = 5
+    val_trials: int = 16
+    patience: int = 8
+    truncate_every: int | None = None
+    checkpoint: str = "period"  # rollout's checkpoint ("step": faster on a GPU at large batches)
+    loss: LossConfig = LossConfig()
+    start_gains: dict | None = None  # gains_json of where to start; None: the paper's
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["free"] = list(self.free)
+        return d
+
+    @staticmethod
+    def from_json(d: dict) -> TuneConfig:
+        d = dict(d)
+        d["free"] = tuple(d["free"])
+        d["loss"] = LossConfig(**d["loss"])
+        return TuneConfig(**d)
+
+
+# Seeds of the trial sets: training minibatches use ``seed`` (trials
+# step·B … step·B + B − 1); validation and the final held-out test use seeds
+# that training never draws from.
+VAL_SEED_OFFSET = 1_000_003
+TEST_SEED_OFFSET = 2_000_006
+
+
+def optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
+    """Adam on the unconstrained parameters, global-norm clipping, non-finite steps skipped."""
+    inner = optax.chain(optax.clip_by_global_norm(cfg.clip), optax.adam(cfg.lr))
+    # The counter never gives up: a non-finite step is always skipped.
+    return optax.apply_if_finite(inner, max_consecutive_errors=2**30)
+
+
+def nonfinite_count(opt_state) -> int:
+    """Total non-finite steps skipped so far."""
+    return int(opt_state.total_notfinite)
+
+
+def make_train_step(problem: Problem, opt: optax.GradientTransformation) -> Callable:
+    """``step(u, opt_state, fixed, trials, limits) -> (u, opt_state, loss, aux)`` (jitted).
+
+    A non-finite loss makes the whole gradient non-finite, so that
+    `optax.apply_if_finite` skips the update (and counts it) instead of
+    letting NaN into the parameters.
+    """
+    vg = value_and_grad(problem)
+
+    @jax.jit
+    def step(u, opt_state, fixed, trials, limits):
+        (loss, aux), g = vg(u, fixed, trials, limits)
+        bad = ~jnp.isfinite(loss)
+        g = jax.tree_util.tree_map(lambda x: jnp.where(bad, jnp.nan, x), g)
+        updates, opt_state = opt.update(g, opt_state, u)
+        return optax.apply_updates(u, updates), opt_state, loss, aux
+
+    return step
+
+
+def make_eval(problem: Problem) -> Callable:
+    """``f(u, fixed, trials, limits) -> (loss, aux)`` (jitted, forward only)."""
+    return jax.jit(lambda u, fixed, trials, limits: loss_fn(u, fixed, trials, limits, problem))
+
+
+_COMPILED: dict = {}
+
+
+def trials_for(cfg: TuneConfig, ranges, seed: int, n: int, start: int = 0) -> TrialParams:
+    sc = get_scenario(cfg.scenario)
+    return sample_trials(
+        seed,
+        n,
+        ranges,
+        cfg.initial_error,
+        estimate_t=sc.translate,
+        estimate_k=sc.rotate,
+        start=start,
+    )
+
+
+@dataclasses.dataclass
+class TuneResult:
+    """What `tune` returns (also kept in the checkpoint)."""
+
+    u: dict  # final unconstrained parameters
+    best_u: dict  # parameters of the best validation loss
+    fixed: Gains
+    history: list  # one dict per step
+    nonfinite_skipped: int
+    limits: Limits
+    stopped_early: bool
+
+
+def tune(
+    cfg: TuneConfig,
+    plant: Any,
+    ranges: Any,
+    out: Path | None = None,
+    resume: bool = False,
+    start_gains: Gains | None = None,
+    log: Callable[[str], None] | None = print,
+    stop_after: int | None = None,
+) -> TuneResult:
+    """Run the optimiser loop; checkpoint after every step when ``out`` is given.
+
+    Args:
+      cfg: the run's configuration.
+      plant, ranges: e.g. from `jaxident.plants.factory.make_plant`.
+      out: output directory (`checkpoint.CONFIG_FILE` and `checkpoint.CHECKPOINT_FILE`
+        go there).
+      resume: continue from ``out``'s checkpoint (its config must match ``cfg``).
+      start_gains: where to start (default: ``cfg.start_gains``, else the paper's gains).
+      log: called with one progress line per step (None: silent).
+      stop_after: stop after this step index (for tests of interruption).
+    """
+    scenario = get_scenario(cfg.scenario)
+    horizon = Horizon(seconds=cfg.horizon, record_hz=cfg.record_hz)
+    problem = Problem(
+        plant, scenario, horizon, cfg.free, cfg.loss, cfg.truncate_every, cfg.checkpoint
+    )
+    if start_gains is None:
+        start_gains = gains_from_json(cfg.start_gains) if cfg.start_gains else paper_gains()
+    fixed = start_gains
+    opt = optimizer(cfg)
+    key = (problem, cfg.lr, cfg.clip)
+    if key not in _COMPILED:  # one trace per problem in a process
+        _COMPILED[key] = (make_train_step(problem, opt), make_eval(problem))
+    step_fn, eval_fn = _COMPILED[key]
+    val = trials_for(cfg, ranges, cfg.seed + VAL_SEED_OFFSET, cfg.val_trials)
+
+    state = None
+    if out is not None:
+        out = Path(out)
+        out.mkdir(parents=True, exist_ok=True)
+        if checkpoint.exists(out):
+            if not resume:
+                raise ValueError(
+                    f"{out} already holds a tuning run; pass --resume or another --out"
+                )
+            checkpoint.check_resume_config(checkpoint.read_config(out), cfg)
+            template = opt.init(to_unconstrained(fixed, cfg.free))
+            state = checkpoint.load_state(out, template, fixed)
+        checkpoint.write_config(out, cfg.to_json())
+
+    if state is None:
+        u0 = to_unconstrained(fixed, cfg.free)
+        # Penalty thresholds from the paper's gains on the validation trials
+        # (the allowance is relative to the paper, wherever the run starts).
+        big = jnp.asarray(jnp.inf, fixed.alpha.dtype)
+        paper = paper_gains()
+        _, aux0 = eval_fn(to_unconstrained(paper, cfg.free), paper, val, Limits(big, big))
+        L = cfg.loss
+        limits = Limits(
+            jnp.asarray(L.force_limit or L.force_ratio * float(aux0["force_peak"]), big.dtype),
+            jnp.asarray(L.qdot_limit or L.qdot_ratio * float(aux0["qdot_peak"]), big.dtype),
+        )
+        val0, _ = eval_fn(u0, fixed, val, limits)
+        state = dict(
+            step=0,
+            u=to_numpy(u0),
+            opt_state=to_numpy(opt.init(u0)),
+            fixed=to_numpy(fixed),
+            limits=to_numpy(limits),
+            best_u=to_numpy(u0),
+            best_val=float(val0),
+            bad_vals=0,
+            history=[dict(step=-1, loss=None, val=float(val0))],
+            stopped_early=False,
+        )
+        if log:
+            log(f"step    0/{cfg.steps}  val {float(val0):.5f} (starting gains)")
+
+    u = to_jax(state["u"])
+    opt_state = to_jax(state["opt_state"])
+    fixed = to_jax(state["fixed"])
+    limits = to_jax(state["limits"])
+
+    while state["step"] < cfg.steps and not state["stopped_early"]:
+        k = state["step"]
+        t0 = time.perf_counter()
+        trials = trials_for(cfg, ranges, cfg.seed, cfg.batch, start=k * cfg.batch)
+        u, opt_state, loss, aux = step_fn(u, opt_state, fixed, trials, limits)
+        loss = float(loss)
+        rec = dict(
+            step=k,
+            loss=loss if math.isfinite(loss) else None,
+            **{n: float(v) for n, v in aux.items()},
+        )
+        msg = f"step {k + 1:4d}/{cfg.steps}  loss {loss:.5f}"
+        if (k + 1) % cfg.val_every == 0 or k + 1 == cfg.steps:
+            v, _ = eval_fn(u, fixed, val, limits)
+            v = float(v)
+            rec["val"] = v
+            if math.isfinite(v) and v < state["best_val"]:
+                state["best_val"], state["best_u"], state["bad_vals"] = v, to_numpy(u), 0
+            else:
+                state["bad_vals"] += 1
+                if state["bad_vals"] >= cfg.patience:
+                    state["stopped_early"] = True
+            msg += f"  val {v:.5f} (best {state['best_val']:.5f})"
+        skipped = nonfinite_count(opt_state)
+        if skipped:
+            msg += f"  non-finite skipped {skipped}"
+        msg += f"  {time.perf_counter() - t0:.1f} s"
+        rec["nonfinite_skipped"] = skipped
+        state["history"].append(
+            {k2: (v2 if v2 is None or math.isfinite(v2) else None) for k2, v2 in rec.items()}
+        )
+        state["step"] = k + 1
+        state["u"], state["opt_state"] = to_numpy(u), to_numpy(opt_state)
+        if out is not None:
+            checkpoint.save_state(out, state)
+        if log:
+            log(msg + ("  early stop" if state["stopped_early"] else ""))
+        if stop_after is not None and state["step"] >= stop_after:
+            break
+
+    return TuneResult(
+        u=state["u"],
+        best_u=state["best_u"],
+        fixed=fixed,
+        history=state["history"],
+        nonfinite_skipped=nonfinite_count(opt_state),
+        limits=limits,
+        stopped_early=state["stopped_early"],
+    )

@@ -1,0 +1,164 @@
+"""Evaluation and report of a tuning run: ``tuned.json``, the loss curve, before/after figures.
+
+The plotting functions draw on their own figures and leave the matplotlib
+backend alone (the ``jaxident`` command selects Agg).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from jaxident import gains_io
+from jaxident.gains_io import gains_from_json
+from jaxident.report import report_index
+from jaxident.rollout import Horizon
+from jaxident.scenarios import Scenario, get_scenario
+from jaxident.tuning.checkpoint import to_jax, to_numpy
+from jaxident.tuning.loss import Problem, batch_loss, traces
+from jaxident.tuning.optimise import TEST_SEED_OFFSET, TuneConfig, TuneResult, trials_for
+from jaxident.tuning.params import TUNABLE, from_unconstrained
+from jaxident.types import Gains, Trace, TrialParams, paper_gains
+
+
+def gains_json(g: Gains, names: Sequence[str] = TUNABLE) -> dict:
+    """JSON-ready values (lists for Q and R) of the named gains (default: the tunable ones)."""
+    return gains_io.gains_json(g, names)
+
+
+def _at(trace: Trace, field: str, at_s: float) -> float:
+    i = report_index(trace, at_s)
+    return float(np.mean(np.asarray(getattr(trace, field))[:, i]))
+
+
+def evaluate(
+    plant: Any, gains: Gains, trials: TrialParams, scenario: Scenario, horizon: Horizon
+) -> Trace:
+    """Forward rollouts of a batch on the host (NumPy leaves)."""
+    tr = jax.jit(lambda g, t: traces(Problem(plant, scenario, horizon, ()), g, t))(gains, trials)
+    return to_numpy(tr)
+
+
+def theta_summary(trace: Trace, scenario: Scenario) -> dict:
+    """Mean θ (estimated DOF) and ‖p_c − p̂_c‖ at 10 s and 25 s (last sample if shorter)."""
+    fields = ["theta_t"] * scenario.translate + ["theta_k"] * scenario.rotate + ["pc_error"]
+    return {f"at_{s}s": {f: _at(trace, f, s) for f in fields} for s in (10, 25)}
+
+
+def plot_loss_curve(path: Path, history: list) -> None:
+    """Training loss per step and validation loss at the validation steps."""
+    import matplotlib.pyplot as plt
+
+    tr = [(h["step"] + 1, h["loss"]) for h in history if h.get("loss") is not None]
+    va = [(h["step"] + 1, h["val"]) for h in history if h.get("val") is not None]
+    fig, ax = plt.subplots(figsize=(6, 3.2))
+    if tr:
+        ax.plot(*zip(*tr, strict=True), color="0.6", lw=1, label="training minibatch")
+    if va:
+        ax.plot(*zip(*va, strict=True), "k-o", ms=3, label="validation")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_before_after(path: Path, scenario: Scenario, before: Trace, after: Trace) -> None:
+    """Fig. 4–6 style, paper gains (left) and tuned gains (right): trials gray, mean black."""
+    import matplotlib.pyplot as plt
+
+    panels = [("theta_t", r"$\theta_t$ [rad]")] * scenario.translate
+    panels += [("theta_k", r"$\theta_k$ [rad]")] * scenario.rotate
+    panels += [("pc_error", r"$\|p_c - \hat p_c\|$ [m]"), ("force_peak", r"peak $\|f\|$ [N]")]
+    fig, axes = plt.subplots(
+        len(panels), 2, figsize=(10, 2.2 * len(panels)), sharex=True, sharey="row", squeeze=False
+    )
+    for col, (tr, title) in enumerate(((before, "paper gains"), (after, "tuned gains"))):
+        t = np.asarray(tr.time)[0]
+        for row, (field, label) in enumerate(panels):
+            ax = axes[row, col]
+            y = np.asarray(getattr(tr, field))
+            ax.plot(t, y.T, color="0.7", lw=0.6)
+            ax.plot(t, y.mean(0), color="k", lw=1.5)
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(label)
+        axes[0, col].set_title(f"{scenario.name}, {title}: {y.shape[0]} held-out trials")
+        axes[-1, col].set_xlabel("time [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(
+    out: Path, cfg: TuneConfig, plant: Any, ranges: Any, res: TuneResult, log=print
+) -> dict:
+    """Evaluate paper and tuned gains on training and held-out trials; write tuned.json
+    and the two figures. The tuned gains are those of the best validation loss."""
+    out = Path(out)
+    scenario = get_scenario(cfg.scenario)
+    fixed = res.fixed
+    paper = paper_gains()
+    tuned = from_unconstrained(to_jax(res.best_u), fixed)
+    compared = [("paper", paper), ("tuned", tuned)]
+    if cfg.start_gains:
+        compared.insert(1, ("start", gains_from_json(cfg.start_gains)))
+    # Report at ≥ 30 s so the 25 s figure exists; the loss uses the first
+    # `cfg.horizon` seconds of the same (causal) rollout.
+    long = Horizon(seconds=max(cfg.horizon, 30.0), record_hz=cfg.record_hz)
+    n_loss = round(cfg.horizon * cfg.record_hz)
+    limits = res.limits
+    train = trials_for(cfg, ranges, cfg.seed, cfg.val_trials)
+    test = trials_for(cfg, ranges, cfg.seed + TEST_SEED_OFFSET, cfg.val_trials)
+
+    def loss_of(tr: Trace) -> float:
+        short = jax.tree_util.tree_map(lambda x: jnp.asarray(x[:, :n_loss]), tr)
+        return float(batch_loss(short, scenario, cfg.loss, limits)[0])
+
+    result = {name: gains_json(g) for name, g in compared}
+    tr_loss, ho_loss, ho_theta, ho_force = {}, {}, {}, {}
+    test_traces = {}
+    for name, g in compared:
+        tr_loss[name] = loss_of(evaluate(plant, g, train, scenario, long))
+        tt = evaluate(plant, g, test, scenario, long)
+        test_traces[name] = tt
+        ho_loss[name] = loss_of(tt)
+        ho_theta[name] = theta_summary(tt, scenario)
+        ho_force[name] = float(np.mean(np.max(tt.force_peak, -1)))
+    ho_force["ratio"] = ho_force["tuned"] / ho_force["paper"]
+    result.update(
+        train_loss=tr_loss,
+        heldout_loss=ho_loss,
+        heldout_theta=ho_theta,
+        heldout_force_peak=ho_force,
+        config=cfg.to_json(),
+        limits={"force": float(limits.force), "qdot": float(limits.qdot)},
+        steps_done=len([h for h in res.history if h["step"] >= 0]),
+        stopped_early=res.stopped_early,
+        nonfinite_skipped=res.nonfinite_skipped,
+    )
+    (out / "tuned.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    plot_loss_curve(out / "loss_curve.png", res.history)
+    plot_before_after(
+        out / f"{scenario.name}_before_after.png",
+        scenario,
+        test_traces["paper"],
+        test_traces["tuned"],
+    )
+    if log:
+        for s in ("at_10s", "at_25s"):
+            p, t = ho_theta["paper"][s], ho_theta["tuned"][s]
+            log(f"held-out {s}: " + "  ".join(f"{k} {p[k]:.4f} -> {t[k]:.4f}" for k in p))
+        log(
+            f"held-out loss {ho_loss['paper']:.5f} -> {ho_loss['tuned']:.5f}; peak force "
+            f"{ho_force['paper']:.2f} -> {ho_force['tuned']:.2f} N (x{ho_force['ratio']:.2f})"
+        )
+    return result
