@@ -4,7 +4,7 @@ The robot (``models/dual_arm.xml``) has two PR2-like 7-DOF arms and holds the
 2-DOF articulated object: the surface link (index 2) is rigidly attached to
 the LEFT hand, a slide joint along t and a hinge about k at the joint point
 p_c carry the rod link (index 1), and a weld closes the rod onto the RIGHT
-hand. See EQUATIONS.md, Notation, for the indices.
+hand. The indices follow the paper (index 1: rod, 2: surface; docs/ALGORITHM.md).
 
 One model serves every trial: `trial_fields` maps a `TrialParams` to the few
 `mjx.Model` arrays that encode the object's geometry (eq. (1): the virtual
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import pathlib
-from importlib import resources
 from typing import NamedTuple
 
 import jax
@@ -86,22 +85,20 @@ GEOMS = (SURFACE_STEM_GEOM, SURFACE_PLATE_GEOM, ROD_GEOM)
 HOME_KEY = "home"
 
 
-def model_path() -> pathlib.Path:
-    """Path of the packaged MJCF.
+def model_path(name: str = MODEL_FILE) -> pathlib.Path:
+    """Path of a model file of the repository's ``models/`` directory.
 
-    The canonical file is ``models/dual_arm.xml`` at the repository root; an
-    identical copy ships inside the package (``jaxident/assets``) for installed
-    use. The repository file wins when both exist.
+    There is one copy of each file, in ``models/`` at the repository root.
+    The wheel ships that directory as the data package ``jaxident.mjcf``
+    (``package-dir`` in pyproject.toml), so an installed package finds it
+    next to this module; a checkout finds it at the root.
     """
-    repo_file = pathlib.Path(__file__).resolve().parents[1] / "models" / MODEL_FILE
-    if repo_file.is_file():
-        return repo_file
-    packaged = resources.files("jaxident") / "assets" / MODEL_FILE
-    with resources.as_file(packaged) as p:
-        if pathlib.Path(p).is_file():
-            return pathlib.Path(p)
+    here = pathlib.Path(__file__).resolve().parent
+    for path in (here.parent / "models" / name, here / "mjcf" / name):
+        if path.is_file():
+            return path
     raise FileNotFoundError(
-        f"{MODEL_FILE} found neither at {repo_file} nor in the jaxident package assets"
+        f"{name} found neither in the repository's models/ nor in the installed jaxident.mjcf"
     )
 
 

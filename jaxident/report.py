@@ -144,9 +144,6 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
 
 def plot_scenario(path: Path, scenario: Scenario, trace: Trace, finite: np.ndarray) -> None:
     """Fig. 4–6 style: each trial in gray, the mean in black."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     panels = []

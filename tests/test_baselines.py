@@ -22,18 +22,17 @@ more than ten times the tolerance, so that the comparison says something
 about the identification.
 """
 
+import dataclasses
 
-import dataclasses  # noqa: E402
+import jax
+import numpy as np
+import pytest
 
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-import jaxident as ji  # noqa: E402
-from jaxident import models, runner  # noqa: E402
-from jaxident.plants.mjx import MJXPlant  # noqa: E402
-from jaxident.testing import mujoco_c as mc  # noqa: E402
-from jaxident.trials import TrialRanges  # noqa: E402
+import jaxident as ji
+from jaxident import models, runner
+from jaxident.plants.mjx import MJXPlant
+from jaxident.testing import mujoco_c as mc
+from jaxident.trials import TrialRanges
 
 _N_TRIALS = 2
 _SEED = 3
@@ -157,3 +156,23 @@ def test_baselines_match_jax_with_settling(scenario):
     run = _run_all(200, scenario, 1.0)
     for baseline in ("batch", "loop"):
         _check_against_jax(run[baseline], run["jax"], run["scenario"])
+
+
+def test_baselines_follow_the_plant_protocol(fast):
+    """Both MuJoCo-C plants are `Plant`s: state in, state out, host-side."""
+    from jaxident.plants.base import Plant
+
+    trials, q_ik = fast["trials"], fast["q_ik"]
+    for plant in (
+        mc.LoopPlant(fast["plant"], trials, q_ik=q_ik),
+        mc.BatchPlant(fast["plant"], trials, q_ik=q_ik),
+    ):
+        assert isinstance(plant, Plant), type(plant)
+        assert (plant.dt, plant.n_joints, plant.n_sensors) == (fast["plant"].dt, 14, 1)
+        state = plant.reset(0) if isinstance(plant, mc.LoopPlant) else plant.reset()
+        q0 = plant.measure(state)["q"].copy()
+        state = plant.step(state, np.zeros_like(q0))
+        assert plant.measure(state)["q"].shape == q0.shape
+        p_c, t, k = plant.truth(state)
+        assert p_c.shape[-1] == t.shape[-1] == k.shape[-1] == 3
+        plant.check_trials(trials)  # the JAX plant accepted them: so do these

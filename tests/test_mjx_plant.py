@@ -1,20 +1,20 @@
 """The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs."""
 
-import dataclasses  # noqa: E402
+import dataclasses
 import os
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import textwrap  # noqa: E402
+import subprocess
+import sys
+import textwrap
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
 
-from jaxident import jaxconfig, models  # noqa: E402
-from jaxident.plants.mjx import MJXPlant, check_reachable  # noqa: E402
-from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
+from jaxident import jaxconfig, models
+from jaxident.plants.mjx import MJXPlant, check_reachable
+from jaxident.trials import TrialRanges, sample_trials
 
 _IK_TOL = 1e-4  # IK residual, 2-norm of both arms' pose errors [m, rad]
 _WELD_TOL = 1e-4  # rod grasp site to rod end-effector [m]

@@ -1,18 +1,17 @@
 """The dual-arm MJCF: loading, checking, and the per-trial model fields."""
 
+import pathlib
 
-import pathlib  # noqa: E402
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
 
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from mujoco import mjx  # noqa: E402
-
-from jaxident import models  # noqa: E402
-from jaxident.plants.mjx import MJXPlant  # noqa: E402
-from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
+from jaxident import models
+from jaxident.plants.mjx import MJXPlant
+from jaxident.trials import TrialRanges, sample_trials
 
 _FIELD_TOL = 1e-6  # nominal trial vs the MJCF's own values [m, unit quaternions]
 _ANCHOR_TOL = 1e-5  # world joint point from batched kinematics vs p_e2 + R_e2 r2_e2 [m]
@@ -31,11 +30,9 @@ def test_model_loads_and_passes_check():
     mujoco.mj_forward(m, mujoco.MjData(m))
 
 
-def test_packaged_copy_is_identical():
+def test_model_is_the_repository_file():
     repo = pathlib.Path(models.__file__).resolve().parents[1]
-    assert (repo / "models" / models.MODEL_FILE).read_bytes() == (
-        repo / "jaxident" / "assets" / models.MODEL_FILE
-    ).read_bytes()
+    assert models.model_path() == repo / "models" / models.MODEL_FILE
 
 
 def _xml_without(line: str) -> str:
