@@ -1,4 +1,12 @@
-"""Kinematics of the grasped 2-DOF object, Sec. III-A/B."""
+"""Kinematics of the grasped 2-DOF object, Sec. III-A/B, as stand-alone formulas.
+
+The rollout does not call these: `controller.step` forms the virtual sticks
+r_i = p̂_c − p_ei of eq. (1) inline, and `ects.ects_jacobian` realises eqs.
+(5)–(7) inside J_E = L(α) W J (its lower rows are G J, the map from joint
+velocities to [v_s; ω_r]). The functions here state (5)–(7) and the C-frame
+of Remark 2 on their own, for analysis and for the tests that check them
+against the NumPy reference and finite differences.
+"""
 
 from __future__ import annotations
 
@@ -8,11 +16,6 @@ import jax.numpy as jnp
 from jaxident.geometry import skew, unit
 
 Array = jax.Array
-
-
-def virtual_sticks(p_c: Array, p1: Array, p2: Array) -> tuple[Array, Array]:
-    """Virtual sticks r_i = p_c − p_ei, eq. (1)."""
-    return p_c - p1, p_c - p2
 
 
 def task_jacobian(r1: Array, r2: Array) -> Array:

@@ -25,7 +25,8 @@ def unstack(x: Array, axis: int = 0) -> list[Array]:
     """The slices of x along an axis, by one split: its transpose is one concatenate.
 
     (Indexing x[i] one index at a time transposes to one zero-padded full-size
-    cotangent per index, which made reverse mode about 2× slower on CPU.)
+    cotangent per index, which made reverse mode markedly slower on CPU;
+    benchmarks/README.md has the measurement.)
     """
     return [jnp.squeeze(p, axis) for p in jnp.split(x, x.shape[axis], axis)]
 

@@ -1,6 +1,6 @@
 """The pytrees that flow through a rollout.
 
-Conventions (EQUATIONS.md, Notation): index 1 is the **rod** arm, index 2 the
+Conventions (the paper's notation, docs/ALGORITHM.md): index 1 is the **rod** arm, index 2 the
 **surface** arm; twists are ``[linear; angular]``; every vector is in the world
 frame unless its name ends in ``_e2`` (written in the surface end-effector
 frame {h_e2}, where the object's DOF are constant).
@@ -20,7 +20,7 @@ Array = jax.Array
 
 
 class Gains(NamedTuple):
-    """Everything gain tuning may differentiate (EQUATIONS.md §F defaults).
+    """Everything gain tuning may differentiate (defaults: the paper's Sec. V values).
 
     The paper's names are kept: ``Q`` is the covariance of the *observation*
     noise and ``R`` that of the *process* noise, swapped with respect to the

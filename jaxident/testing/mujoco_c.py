@@ -66,16 +66,6 @@ def gains_dict(gains) -> dict:
     return {k: np.asarray(v, np.float64) for k, v in gains._asdict().items()}
 
 
-def paper_gains64() -> dict:
-    """The paper's gains in float64 (not rounded through float32)."""
-    import jax.numpy as jnp
-
-    from jaxident.types import paper_gains
-
-    with jax.enable_x64(True):
-        return gains_dict(paper_gains(jnp.float64))
-
-
 def scenario_dict(sc) -> dict:
     """A `jaxident.scenarios.Scenario` as numpy_ref's scenario dict."""
     if sc.oracle_pc:
@@ -98,8 +88,8 @@ def solve_ik(plant, trials):
 def trial_mj_models(m: mujoco.MjModel, trials) -> list[mujoco.MjModel]:
     """`models.trial_mj_model` for a batch of trials, its fields computed in one jitted vmap.
 
-    Eager, `models.trial_mj_model` spends about 2 s per trial in op-by-op JAX;
-    this computes the same `models.trial_fields` (as MJX does inside the
+    Eager, `models.trial_mj_model` runs op by op in JAX (seconds per trial,
+    benchmarks/README.md); this computes the same `models.trial_fields` (as MJX does inside the
     rollout, under jit and vmap) and writes them into copies of ``m``.
     """
     ids = models.model_ids(m)
