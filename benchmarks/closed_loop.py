@@ -11,11 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import jax
-
 import jaxident as ji
 from benchmarks import common
-from jaxident import runner
+from jaxident import jaxconfig, runner
 from jaxident.plants.factory import make_plant
 
 
@@ -110,5 +108,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    jax.config.update("jax_compilation_cache_dir", str(Path(".jax_cache").absolute()))
+    jaxconfig.enable_compilation_cache(str(Path(".jax_cache").absolute()), None)
     main()

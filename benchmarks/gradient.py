@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 import jaxident as ji
 from benchmarks import common, step_profile
-from jaxident import controller, ects, kalman
+from jaxident import controller, ects, jaxconfig, kalman
 from jaxident.plants.factory import make_plant
 from jaxident.rollout import CHECKPOINTS
 
@@ -209,5 +209,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    jax.config.update("jax_compilation_cache_dir", str(Path(".jax_cache").absolute()))
+    jaxconfig.enable_compilation_cache(str(Path(".jax_cache").absolute()), None)
     main()

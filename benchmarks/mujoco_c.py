@@ -25,9 +25,9 @@ import argparse
 import time
 from pathlib import Path
 
-import jax
 import numpy as np
 
+from jaxident import jaxconfig
 from jaxident.testing.mujoco_c import (
     BatchPlant,
     LoopPlant,
@@ -167,5 +167,5 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    jax.config.update("jax_compilation_cache_dir", str(Path(".jax_cache").absolute()))
+    jaxconfig.enable_compilation_cache(str(Path(".jax_cache").absolute()), None)
     main()

@@ -50,14 +50,23 @@ def default_cache_dir() -> str:
     return os.environ.get(CACHE_ENV) or str(Path.home() / ".cache" / "jaxident" / "jax")
 
 
-def enable_compilation_cache(path: str | None = None, min_compile_time_s: float = 0.5) -> None:
+def enable_compilation_cache(
+    path: str | None = None,
+    min_compile_time_s: float | None = 0.5,
+    min_entry_size_bytes: int | None = None,
+) -> None:
     """Turn on JAX's persistent compilation cache so a second run does not recompile.
 
     Args:
       path: cache directory (default: `default_cache_dir`).
-      min_compile_time_s: compilations faster than this are not cached.
+      min_compile_time_s: compilations faster than this are not cached
+        (None: JAX's own default).
+      min_entry_size_bytes: smaller executables are not cached (None: JAX's default).
     """
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", path or default_cache_dir())
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_time_s)
+    jax.config.update("jax_compilation_cache_dir", str(path or default_cache_dir()))
+    if min_compile_time_s is not None:
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_time_s)
+    if min_entry_size_bytes is not None:
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", min_entry_size_bytes)

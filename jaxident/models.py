@@ -91,10 +91,11 @@ def model_path(name: str = MODEL_FILE) -> pathlib.Path:
     There is one copy of each file, in ``models/`` at the repository root.
     The wheel ships that directory as the data package ``jaxident.mjcf``
     (``package-dir`` in pyproject.toml), so an installed package finds it
-    next to this module; a checkout finds it at the root.
+    next to this module; a checkout (which has no ``jaxident/mjcf``) finds it
+    at the root.
     """
     here = pathlib.Path(__file__).resolve().parent
-    for path in (here.parent / "models" / name, here / "mjcf" / name):
+    for path in (here / "mjcf" / name, here.parent / "models" / name):
         if path.is_file():
             return path
     raise FileNotFoundError(

@@ -17,14 +17,15 @@ import pathlib
 import jax
 import pytest
 
+from jaxident import jaxconfig
+
 _REPO = pathlib.Path(__file__).resolve().parents[1]
 
-jax.config.update(
-    "jax_compilation_cache_dir",
+jaxconfig.enable_compilation_cache(
     os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(_REPO / ".jax_cache"),
+    min_compile_time_s=0.0,
+    min_entry_size_bytes=0,
 )
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture
