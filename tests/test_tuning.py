@@ -1,12 +1,11 @@
 """Gain tuning: gradients against finite differences, vmap/grad, truncation,
-parameterisation, resume, non-finite steps, CLI errors and the notebook."""
+parameterisation, resume, non-finite steps and CLI errors (the notebook:
+tests/test_notebooks.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -300,35 +299,3 @@ def test_nonfinite_step_is_skipped_and_counted():
     u2, state, loss, _ = step(u1, state, fixed, good, lim)
     assert np.isfinite(float(loss)) and tuning.nonfinite_count(state) == 1
     assert not np.array_equal(u2["gamma_t"], u1["gamma_t"])
-
-
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_tuning.ipynb"
-
-
-@pytest.mark.slow
-def test_notebook_runs_at_reduced_size(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    for cell in nb.cells:
-        assert cell.get("outputs", []) == [], "notebook outputs must be cleared"
-    env = dict(
-        JAXIDENT_NB_STEPS="2",
-        JAXIDENT_NB_BATCH="2",
-        JAXIDENT_NB_HORIZON="0.2",
-        JAXIDENT_NB_VAL_TRIALS="2",
-        JAXIDENT_NB_OUT=str(tmp_path / "nb"),
-    )
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        nbclient.NotebookClient(
-            nb, timeout=600, resources={"metadata": {"path": str(tmp_path)}}
-        ).execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    assert (tmp_path / "nb" / "tuned.json").exists()
