@@ -66,9 +66,13 @@ def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
     jx = {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
     q_ik, _ = mc.solve_ik(plant, trials)
     g, scd = mc.gains_dict(gains), mc.scenario_dict(sc)
-    batch, _, _ = mc.run_batch(mc.BatchPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
-    loop, _, _ = mc.run_loop(mc.LoopPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
+    batch_plant = mc.BatchPlant(plant, trials, q_ik=q_ik)
+    loop_plant = mc.LoopPlant(plant, trials, q_ik=q_ik)
+    batch, _, _ = mc.run_batch(batch_plant, g, scd, horizon_s)
+    loop, _, _ = mc.run_loop(loop_plant, g, scd, horizon_s)
     return {
+        "batch_plant": batch_plant,
+        "loop_plant": loop_plant,
         "jax": jx,
         "batch": batch,
         "loop": loop,
@@ -158,15 +162,12 @@ def test_baselines_match_jax_with_settling(scenario):
         _check_against_jax(run[baseline], run["jax"], run["scenario"])
 
 
-def test_baselines_follow_the_plant_protocol(fast):
+def test_baselines_follow_the_plant_protocol(fast, monkeypatch):
     """Both MuJoCo-C plants are `Plant`s: state in, state out, host-side."""
     from jaxident.plants.base import Plant
 
-    trials, q_ik = fast["trials"], fast["q_ik"]
-    for plant in (
-        mc.LoopPlant(fast["plant"], trials, q_ik=q_ik),
-        mc.BatchPlant(fast["plant"], trials, q_ik=q_ik),
-    ):
+    trials = fast["trials"]
+    for plant in (fast["loop_plant"], fast["batch_plant"]):
         assert isinstance(plant, Plant), type(plant)
         assert (plant.dt, plant.n_joints, plant.n_sensors) == (fast["plant"].dt, 14, 1)
         state = plant.reset(0) if isinstance(plant, mc.LoopPlant) else plant.reset()
@@ -175,4 +176,9 @@ def test_baselines_follow_the_plant_protocol(fast):
         assert plant.measure(state)["q"].shape == q0.shape
         p_c, t, k = plant.truth(state)
         assert p_c.shape[-1] == t.shape[-1] == k.shape[-1] == 3
-        plant.check_trials(trials)  # the JAX plant accepted them: so do these
+        # check_trials defers to the JAX plant's (its IK check compiles for ~40 s:
+        # tests/test_mjx_plant.py runs it, slow); here only that it is asked.
+        asked = []
+        monkeypatch.setattr(plant, "jax_plant", type("P", (), {"check_trials": asked.append}))
+        plant.check_trials(trials)
+        assert asked == [trials]
