@@ -13,21 +13,19 @@ from __future__ import annotations
 
 import os
 import pathlib
-import sys
 
 import jax
 import pytest
 
-_REPO = pathlib.Path(__file__).resolve().parents[1]
-if str(_REPO) not in sys.path:  # `from benchmarks import numpy_ref` from any cwd
-    sys.path.insert(0, str(_REPO))
+from jaxident import jaxconfig
 
-jax.config.update(
-    "jax_compilation_cache_dir",
+_REPO = pathlib.Path(__file__).resolve().parents[1]
+
+jaxconfig.enable_compilation_cache(
     os.environ.get("JAX_COMPILATION_CACHE_DIR") or str(_REPO / ".jax_cache"),
+    min_compile_time_s=0.0,
+    min_entry_size_bytes=0,
 )
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
 
 
 @pytest.fixture

@@ -1,8 +1,8 @@
-"""The MuJoCo-C baselines (benchmarks/mujoco_c.py) identify what the JAX MJX rollout does.
+"""The MuJoCo-C baselines (`jaxident.testing.mujoco_c`) identify what the JAX MJX rollout does.
 
 Same trials, same gains, noise off on both sides (σ_f = σ_τ = 0). The JAX
 side is `jaxident.rollout` on `MJXPlant` (float32 MJX); the baselines are
-MuJoCo C (float64) with the NumPy controller of `benchmarks/numpy_ref.py`.
+MuJoCo C (float64) with the NumPy controller of `jaxident.testing.numpy_ref`.
 
 Tolerances. The two plants differ by (i) float32 against float64 and (ii) the
 weld's reference acceleration, which in MuJoCo C carries a J̇·v term that MJX
@@ -22,21 +22,17 @@ more than ten times the tolerance, so that the comparison says something
 about the identification.
 """
 
-import os
+import dataclasses
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+import jax
+import numpy as np
+import pytest
 
-import dataclasses  # noqa: E402
-
-import jax  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-import jaxident as ji  # noqa: E402
-from benchmarks import mujoco_c as mc  # noqa: E402
-from jaxident import models, runner  # noqa: E402
-from jaxident.plants.mjx import MJXPlant  # noqa: E402
-from jaxident.trials import TrialRanges  # noqa: E402
+import jaxident as ji
+from jaxident import models, runner
+from jaxident.plants.mjx import MJXPlant
+from jaxident.testing import mujoco_c as mc
+from jaxident.trials import TrialRanges
 
 _N_TRIALS = 2
 _SEED = 3
@@ -53,7 +49,7 @@ def _plant(settle_steps: int) -> MJXPlant:
 
 
 def _ranges(plant: MJXPlant) -> TrialRanges:
-    """The ranges of `jaxident.cli.make_plant("mjx", …)`: the plant's nominal grasps."""
+    """The ranges of `jaxident.plants.factory.make_plant("mjx", …)`: the plant's nominal grasps."""
     return plant.trial_ranges()
 
 
@@ -70,9 +66,13 @@ def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
     jx = {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
     q_ik, _ = mc.solve_ik(plant, trials)
     g, scd = mc.gains_dict(gains), mc.scenario_dict(sc)
-    batch, _, _ = mc.run_batch(mc.BatchPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
-    loop, _, _ = mc.run_loop(mc.LoopPlant(plant, trials, q_ik=q_ik), g, scd, horizon_s)
+    batch_plant = mc.BatchPlant(plant, trials, q_ik=q_ik)
+    loop_plant = mc.LoopPlant(plant, trials, q_ik=q_ik)
+    batch, _, _ = mc.run_batch(batch_plant, g, scd, horizon_s)
+    loop, _, _ = mc.run_loop(loop_plant, g, scd, horizon_s)
     return {
+        "batch_plant": batch_plant,
+        "loop_plant": loop_plant,
         "jax": jx,
         "batch": batch,
         "loop": loop,
@@ -160,3 +160,25 @@ def test_baselines_match_jax_with_settling(scenario):
     run = _run_all(200, scenario, 1.0)
     for baseline in ("batch", "loop"):
         _check_against_jax(run[baseline], run["jax"], run["scenario"])
+
+
+def test_baselines_follow_the_plant_protocol(fast, monkeypatch):
+    """Both MuJoCo-C plants are `Plant`s: state in, state out, host-side."""
+    from jaxident.plants.base import Plant
+
+    trials = fast["trials"]
+    for plant in (fast["loop_plant"], fast["batch_plant"]):
+        assert isinstance(plant, Plant), type(plant)
+        assert (plant.dt, plant.n_joints, plant.n_sensors) == (fast["plant"].dt, 14, 1)
+        state = plant.reset(0) if isinstance(plant, mc.LoopPlant) else plant.reset()
+        q0 = plant.measure(state)["q"].copy()
+        state = plant.step(state, np.zeros_like(q0))
+        assert plant.measure(state)["q"].shape == q0.shape
+        p_c, t, k = plant.truth(state)
+        assert p_c.shape[-1] == t.shape[-1] == k.shape[-1] == 3
+        # check_trials defers to the JAX plant's (its IK check compiles for ~40 s:
+        # tests/test_mjx_plant.py runs it, slow); here only that it is asked.
+        asked = []
+        monkeypatch.setattr(plant, "jax_plant", type("P", (), {"check_trials": asked.append}))
+        plant.check_trials(trials)
+        assert asked == [trials]

@@ -1,23 +1,20 @@
 """The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs."""
 
+import dataclasses
 import os
+import subprocess
+import sys
+import textwrap
 
-os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
 
-import dataclasses  # noqa: E402
-import subprocess  # noqa: E402
-import sys  # noqa: E402
-import textwrap  # noqa: E402
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-
-from jaxident import models  # noqa: E402
-from jaxident.plants.mjx import MJXPlant, check_reachable  # noqa: E402
-from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
+from jaxident import jaxconfig, models
+from jaxident.plants.mjx import MJXPlant, check_reachable
+from jaxident.trials import TrialRanges, sample_trials
 
 _IK_TOL = 1e-4  # IK residual, 2-norm of both arms' pose errors [m, rad]
 _WELD_TOL = 1e-4  # rod grasp site to rod end-effector [m]
@@ -291,7 +288,7 @@ def test_runs_under_x64_and_in_big_batches():
         print("ok")
         """
     )
-    env = dict(os.environ, XLA_FLAGS="--xla_cpu_enable_concurrency_optimized_scheduler=false")
+    env = dict(os.environ, XLA_FLAGS=jaxconfig.CPU_XLA_FLAGS)
     out = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800
     )

@@ -1,11 +1,12 @@
 """Gain tuning: gradients against finite differences, vmap/grad, truncation,
-parameterisation, resume, non-finite steps, CLI errors and the notebook."""
+parameterisation, resume, non-finite steps and CLI errors (the notebook:
+tests/test_notebooks.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import os
+import shutil
 from pathlib import Path
 
 import jax
@@ -14,11 +15,13 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from jaxident import tuning
+from jaxident import gains_io, tuning
+from jaxident.cli import tune as cli_tune
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import TrialRanges, sample_trials
+from jaxident.tuning import checkpoint
 from jaxident.types import paper_gains
 
 FD_RTOL = 1e-3  # the issue's bound on |grad − FD| / |FD|
@@ -250,7 +253,7 @@ def test_start_gains_file_is_where_the_run_starts(tmp_path):
     path = tmp_path / "tuned.json"
     path.write_text(json.dumps({"tuned": {"gamma_t": 2500.0, "Q": (5.0 * np.eye(3)).tolist()}}))
     args = cli.build_parser().parse_args(["tune", "--start-gains", str(path), "--steps", "1"])
-    cfg = tuning.config_from_args(args)
+    cfg = cli_tune.config_from_args(args)
     g = tuning.gains_from_json(cfg.start_gains)
     assert float(g.gamma_t) == 2500.0 and float(g.Q[1, 1]) == 5.0
     assert float(g.gamma_k) == float(paper_gains().gamma_k)  # not in the file: the paper's
@@ -260,14 +263,14 @@ def test_start_gains_file_is_where_the_run_starts(tmp_path):
     assert abs(float(res.u["gamma_t"]) - np.log(2500.0)) < 2 * _cfg().lr  # one Adam step away
     path.write_text(json.dumps({"tuned": {"gamma_z": 1.0}}))
     with pytest.raises(ValueError, match=r"unknown gains \['gamma_z'\]; valid: .*gamma_t"):
-        cli.load_gains(path)
+        gains_io.load_gains(path)
 
 
 def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
     from jaxident import cli
 
     args = cli.build_parser().parse_args(["tune", "--checkpoint", "step"])
-    cfg = tuning.config_from_args(args)
+    cfg = cli_tune.config_from_args(args)
     assert cfg.checkpoint == "step"
     assert tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
     saved = cfg.to_json()
@@ -301,33 +304,84 @@ def test_nonfinite_step_is_skipped_and_counted():
     assert not np.array_equal(u2["gamma_t"], u1["gamma_t"])
 
 
-NOTEBOOK = Path(__file__).resolve().parents[1] / "notebooks" / "03_tuning.ipynb"
+# ----------------------------------------------------------------------------
+# Checkpoint formats. tests/data/tune_v0 is a run directory written by the
+# pickle-based checkpoint of an earlier version after 2 of 4 steps of `_cfg()`,
+# with the parameters of the uninterrupted 4-step run (expected.json, same
+# version). Resuming it, or a new-format checkpoint that lacks a `Gains` field
+# (as one written before that field was added would), must end where the
+# uninterrupted run did. (Here rather than in a file of their own: they share
+# this module's compiled training step.)
+# ----------------------------------------------------------------------------
+
+FIXTURE = Path(__file__).resolve().parent / "data" / "tune_v0"
 
 
-@pytest.mark.slow
-def test_notebook_runs_at_reduced_size(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    nb = nbformat.read(NOTEBOOK, as_version=4)
-    for cell in nb.cells:
-        assert cell.get("outputs", []) == [], "notebook outputs must be cleared"
-    env = dict(
-        JAXIDENT_NB_STEPS="2",
-        JAXIDENT_NB_BATCH="2",
-        JAXIDENT_NB_HORIZON="0.2",
-        JAXIDENT_NB_VAL_TRIALS="2",
-        JAXIDENT_NB_OUT=str(tmp_path / "nb"),
-    )
-    old = {k: os.environ.get(k) for k in env}
-    os.environ.update(env)
-    try:
-        nbclient.NotebookClient(
-            nb, timeout=600, resources={"metadata": {"path": str(tmp_path)}}
-        ).execute()
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-    assert (tmp_path / "nb" / "tuned.json").exists()
+def _resume(out: Path) -> tuning.TuneResult:
+    cfg = tuning.TuneConfig.from_json(json.loads((out / tuning.CONFIG_FILE).read_text()))
+    return tuning.tune(cfg, AnalyticPlant(), TrialRanges(), out=out, resume=True, log=None)
+
+
+def _expected():
+    return json.loads((FIXTURE / "expected.json").read_text())
+
+
+def _check_same_end(res: tuning.TuneResult, want: dict) -> None:
+    for name, v in want["u"].items():
+        np.testing.assert_array_equal(np.asarray(res.u[name]), np.float32(v), err_msg=name)
+        np.testing.assert_array_equal(
+            np.asarray(res.best_u[name]), np.float32(want["best_u"][name]), err_msg=name
+        )
+    assert [h.get("val") for h in res.history] == want["val"]
+
+
+@pytest.fixture
+def legacy_run(tmp_path):
+    out = tmp_path / "run"
+    shutil.copytree(FIXTURE, out)
+    (out / "expected.json").unlink()
+    return out
+
+
+def test_legacy_pickle_checkpoint_resumes_to_the_same_end(legacy_run):
+    assert (legacy_run / checkpoint.LEGACY_CHECKPOINT_FILE).exists()
+    res = _resume(legacy_run)
+    _check_same_end(res, _expected())
+    # The run is now in the new format only.
+    assert (legacy_run / checkpoint.CHECKPOINT_FILE).exists()
+    assert not (legacy_run / checkpoint.LEGACY_CHECKPOINT_FILE).exists()
+
+
+def _rewrite_npz(path: Path, edit) -> None:
+    with np.load(path, allow_pickle=False) as z:
+        arrays = {k: z[k] for k in z.files}
+    edit(arrays)
+    np.savez(path, **arrays)
+
+
+def test_new_checkpoint_without_a_gains_field_resumes(legacy_run):
+    """A checkpoint that predates a `Gains` field takes it from the run's start gains."""
+    cfg = tuning.TuneConfig.from_json(json.loads((legacy_run / tuning.CONFIG_FILE).read_text()))
+    plant, ranges = AnalyticPlant(), TrialRanges()
+    tuning.tune(cfg, plant, ranges, out=legacy_run, resume=True, log=None, stop_after=3)
+    path = legacy_run / checkpoint.CHECKPOINT_FILE
+    assert not (legacy_run / checkpoint.LEGACY_CHECKPOINT_FILE).exists()
+    with np.load(path, allow_pickle=False) as z:  # no object arrays anywhere
+        assert "fixed/null_gain" in z.files and json.loads(str(z["state.json"]))["step"] == 3
+    _rewrite_npz(path, lambda a: a.pop("fixed/null_gain"))
+    _check_same_end(_resume(legacy_run), _expected())
+
+
+def test_checkpoint_with_an_unknown_gains_field_is_refused(legacy_run):
+    _resume(legacy_run)  # converts to the new format
+    path = legacy_run / checkpoint.CHECKPOINT_FILE
+    _rewrite_npz(path, lambda a: a.update({"fixed/gamma_z": np.float32(1.0)}))
+    with pytest.raises(ValueError, match=r"Gains fields this version does not know: \['gamma_z'\]"):
+        _resume(legacy_run)
+
+
+def test_unreadable_checkpoint_names_the_file(legacy_run):
+    _resume(legacy_run)
+    (legacy_run / checkpoint.CHECKPOINT_FILE).write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match=r"checkpoint\.npz is not a readable tuning checkpoint"):
+        _resume(legacy_run)
