@@ -24,7 +24,7 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import controller, ects, metrics
-from jaxident.cli import enable_compilation_cache
+from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.plants.mjx import MJXPlant
 from jaxident.scenarios import get_scenario
 from jaxident.trials import sample_trials

@@ -21,7 +21,9 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import runner
-from jaxident.cli import enable_compilation_cache, load_gains, make_plant
+from jaxident.gains_io import load_gains
+from jaxident.jaxconfig import enable_compilation_cache
+from jaxident.plants.factory import make_plant
 from jaxident.report import LIMIT_HIT_MARGIN
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario

@@ -340,7 +340,15 @@ def _gains_dict(g: Gains) -> dict:
 
 def _scenario_dict(s: Scenario) -> dict:
     return dict(
-        translate=s.translate, rotate=s.rotate, v_amp=s.v_amp, w_amp=s.w_amp, freq_hz=s.freq_hz
+        translate=s.translate,
+        rotate=s.rotate,
+        v_amp=s.v_amp,
+        w_amp=s.w_amp,
+        freq_hz=s.freq_hz,
+        null_eps=s.null_eps,
+        limit_width=s.limit_width,
+        rotation_force_loop=s.rotation_force_loop,
+        max_force=s.max_force,
     )
 
 
@@ -382,10 +390,20 @@ _STEP_SCENARIOS = [
 ]
 
 
+# (loop, max_force): the paper's loop, the default, and robust with a force limit
+# low enough to act on the random forces of _random_step_inputs (~2–6 N).
+_LOOPS = [("paper", None), ("safe", None), ("robust", 5.0)]
+
+
 @pytest.mark.parametrize("n_sensors", [1, 2])
 @pytest.mark.parametrize("scenario", _STEP_SCENARIOS, ids=lambda s: s.name)
-@pytest.mark.parametrize("seed", SEEDS)
-def test_controller_step(seed, scenario, n_sensors):
+@pytest.mark.parametrize(
+    "seed, loop",
+    [(seed, _LOOPS[1]) for seed in SEEDS] + [(SEEDS[0], _LOOPS[0]), (SEEDS[0], _LOOPS[2])],
+    ids=lambda x: f"{x[0]}-{x[1]}" if isinstance(x, tuple) else str(x),
+)
+def test_controller_step(seed, scenario, n_sensors, loop):
+    scenario = scenario.with_loop(*loop)
     rng = np.random.default_rng(seed)
     state, meas = _random_step_inputs(rng, n_sensors)
     gains = paper_gains(jnp.float64)._replace(null_gain=jnp.asarray(0.7))
@@ -400,7 +418,7 @@ def test_controller_step(seed, scenario, n_sensors):
     for name in CtrlState._fields:
         _close(getattr(new, name), ref_new[name], _TOL_LINALG, f"CtrlState.{name}")
     # What is not commanded is not adapted.
-    if not scenario.translate:
+    if not scenario.translate:  # (the robust loop's force loop never adapts t̂)
         assert np.array_equal(np.asarray(new.t_hat_e2), state.t_hat_e2)
     if not scenario.rotate:
         assert np.array_equal(np.asarray(new.k_hat_e2), state.k_hat_e2)

@@ -21,6 +21,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=alpha_study.__doc__.splitlines()[0],
     )
     options.add_plant(p, "mjx")
+    options.add_loop(p)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
     p.add_argument("--trials", type=positive_int, default=64, help="trials per α")
@@ -49,7 +50,7 @@ def run(args) -> int:
     tuned_gains = options.gains_file(args.tuned, "--tuned") if args.tuned is not None else None
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    sc = get_scenario(args.scenario)
+    sc = get_scenario(args.scenario).with_loop(args.loop, args.max_force)
     plant, ranges = make_plant(args.plant, None, 1)
     validation.check_gains(gains)
     trials = checked_trials(plant, ranges, sc, args.seed, args.trials)

@@ -48,6 +48,27 @@ def add_plant(p: argparse.ArgumentParser, default: str = "analytic") -> None:
     )
 
 
+def add_loop(p: argparse.ArgumentParser) -> None:
+    """``--loop {paper,safe,robust}`` and ``--max-force N`` (docs/ALGORITHM.md §2.5–2.6)."""
+    from jaxident.scenarios import DEFAULT_LOOP, LOOPS
+
+    p.add_argument(
+        "--loop",
+        choices=list(LOOPS),
+        default=DEFAULT_LOOP,
+        help="controller loop variant (default: %(default)s; 'paper' is the paper's ECTS "
+        "step, 'robust' also regulates the force in rotation-only runs)",
+    )
+    p.add_argument(
+        "--max-force",
+        type=positive_float,
+        default=None,
+        metavar="N",
+        help="slow the reference motion down as the measured force approaches N newtons "
+        "(default: no limit, as in the paper)",
+    )
+
+
 def read_json_file(path: Path, option: str, what: str) -> Any:
     """The parsed JSON of a file the user named.
 

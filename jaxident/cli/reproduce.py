@@ -22,6 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "summary.json, summary.md and one PNG per scenario into --out.",
     )
     options.add_plant(r)
+    options.add_loop(r)
     r.add_argument(
         "--trials",
         type=positive_int,
@@ -98,7 +99,7 @@ def run(args) -> int:
     gains = options.gains_file(args.gains, "--gains")
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    scenarios = scenario_list(args.scenarios)
+    scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
     plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
@@ -110,6 +111,8 @@ def run(args) -> int:
         "seed": args.seed,
         "horizon_s": float(args.horizon),
         "control_hz": float(round(1.0 / plant.dt, 6)),
+        "loop": args.loop,
+        "max_force": args.max_force,
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()

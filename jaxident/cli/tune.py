@@ -29,6 +29,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "DIR/loss_curve.png and a before/after figure, and checkpoints every step.",
     )
     options.add_plant(p, d.plant)
+    options.add_loop(p)
     p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
     p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
     p.add_argument(
@@ -92,7 +93,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def config_from_args(args) -> TuneConfig:
     """The run configuration from parsed arguments (validates ``--free`` and the scenario)."""
-    get_scenario(args.scenario)
+    get_scenario(args.scenario).with_loop(args.loop, args.max_force)
     loss = LossConfig(
         w_theta=args.w_theta,
         w_pc=args.w_pc,
@@ -126,6 +127,8 @@ def config_from_args(args) -> TuneConfig:
         truncate_every=args.truncate_every,
         checkpoint=args.checkpoint,
         loss=loss,
+        loop=args.loop,
+        max_force=args.max_force,
     )
 
 

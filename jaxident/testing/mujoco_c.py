@@ -76,6 +76,10 @@ def scenario_dict(sc) -> dict:
         "v_amp": sc.v_amp,
         "w_amp": sc.w_amp,
         "freq_hz": sc.freq_hz,
+        "null_eps": sc.null_eps,
+        "limit_width": sc.limit_width,
+        "rotation_force_loop": sc.rotation_force_loop,
+        "max_force": sc.max_force,
     }
 
 

@@ -254,10 +254,31 @@ def ects_jacobian(alpha, r1, r2, J):
     return L_matrix(alpha) @ W_matrix(r1, r2) @ _f64(J)
 
 
-def dls_step(J_E, v_E, lam, xi, eps=_EPS_NULL):
+def limit_weights(q, q_lo, q_hi, width):
+    """Joint weights of the safe loop (ALGORITHM.md §2, step 8): smoothstep of the
+    margin over the last ``width`` of each range, floored at 1e-3; 1 where unlimited."""
+    q, q_lo, q_hi = _f64(q), _f64(q_lo), _f64(q_hi)
+    w = np.ones(np.broadcast_shapes(q.shape, q_lo.shape))
+    lim = np.broadcast_to(np.isfinite(q_lo) & np.isfinite(q_hi), w.shape)
+    with np.errstate(invalid="ignore"):
+        margin = np.minimum(q - q_lo, q_hi - q) / (q_hi - q_lo)
+    x = np.clip(np.broadcast_to(margin, w.shape)[lim] / width, 0.0, 1.0)
+    w[lim] = np.maximum(x * x * (3.0 - 2.0 * x), 1e-3)
+    return w
+
+
+def force_scale(f, max_force):
+    """Factor on v_d, ω_d under a force limit (ALGORITHM.md §2.6)."""
+    f_max = np.max(np.linalg.norm(_f64(f), axis=-1), axis=-1)
+    x = np.clip((0.9 * max_force - f_max) / (0.3 * max_force), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def dls_step(J_E, v_E, lam, xi, eps=_EPS_NULL, weights=None):
     """Joint velocity of Sec. IV-C: damped least squares plus null-space term.
 
-    q̇ = J_Eᵀ (J_E J_Eᵀ + λI)⁻¹ v_E + (I − J_Eᵀ (J_E J_Eᵀ + εI)⁻¹ J_E) ξ.
+    q̇ = W J_Eᵀ (J_E W J_Eᵀ + λI)⁻¹ v_E + (I − J_Eᵀ (J_E J_Eᵀ + εI)⁻¹ J_E) ξ,
+    W = diag(weights) (identity when None).
 
     Args:
         J_E: (..., m, n) task Jacobian.
@@ -273,9 +294,14 @@ def dls_step(J_E, v_E, lam, xi, eps=_EPS_NULL):
     m, n = J_E.shape[-2:]
     JJt = J_E @ _T(J_E)
     I = np.eye(m)
-    A_lam = JJt + _f64(lam)[..., None, None] * I
     A_eps = JJt + eps * I
-    qd_task = _mv(_T(J_E), np.linalg.solve(A_lam, v_E[..., None])[..., 0])
+    if weights is None:
+        A_lam = JJt + _f64(lam)[..., None, None] * I
+        qd_task = _mv(_T(J_E), np.linalg.solve(A_lam, v_E[..., None])[..., 0])
+    else:
+        JW = J_E * _f64(weights)[..., None, :]
+        A_lam = JW @ _T(J_E) + _f64(lam)[..., None, None] * I
+        qd_task = _mv(_T(JW), np.linalg.solve(A_lam, v_E[..., None])[..., 0])
     N = np.eye(n) - _T(J_E) @ np.linalg.solve(np.broadcast_to(A_eps, JJt.shape), J_E)
     return qd_task + _mv(N, xi)
 
@@ -477,7 +503,9 @@ def controller_step(gains, state, meas, scenario, dt):
         state: CtrlState dict.
         meas: Measurement dict.
         scenario: dict with ``translate``, ``rotate`` (bools) and ``v_amp``,
-            ``w_amp``, ``freq_hz``.
+            ``w_amp``, ``freq_hz``; optional loop flags (ALGORITHM.md §2.5–2.6,
+            absent: the paper's loop) ``null_eps``, ``limit_width`` (None: no
+            weights), ``rotation_force_loop``, ``max_force`` (None: no limit).
         dt: control period [s].
 
     Returns:
@@ -506,6 +534,8 @@ def controller_step(gains, state, meas, scenario, dt):
 
     # 3. References (0.1 Hz sinusoids).
     phase = np.sin(2.0 * np.pi * float(scenario["freq_hz"]) * time)
+    if scenario.get("max_force") is not None:
+        phase = phase * force_scale(f, float(scenario["max_force"]))
     v_d = float(scenario["v_amp"]) * phase
     w_d = float(scenario["w_amp"]) * phase
 
@@ -531,13 +561,19 @@ def controller_step(gains, state, meas, scenario, dt):
         t_new = unit(t_hat - dt * _s(g["gamma_t"] * v_d) * _mv(Pt, v_f))
     if estimate_k:
         k_new = unit(k_hat - dt * _s(g["gamma_k"] * w_d) * _mv(Pk, w_tau))
-    if translate:
+    force_loop = translate or bool(scenario.get("rotation_force_loop", False))
+    if force_loop:
         int_f = int_f + dt * _mv(Pt, f_tilde)
     if rotate:
         int_tau = int_tau + dt * _mv(Pk, tau_tilde)
 
     # 7. Commanded ECTS twist v_E = [v_a; v_s; ω_r], v_a = 0.
-    v_s = _mv(R2, v_ref) if translate else np.zeros_like(v_ref)
+    if translate:
+        v_s = _mv(R2, v_ref)
+    elif force_loop:  # rotation only, the force loop with v_d = 0
+        v_s = _mv(R2, -_mv(Pt, v_f))
+    else:
+        v_s = np.zeros_like(v_ref)
     w_r = _mv(R2, w_ref) if rotate else np.zeros_like(w_ref)
     v_a = np.zeros_like(v_s)
     v_E = np.concatenate(np.broadcast_arrays(v_a, v_a, v_s, w_r), axis=-1)
@@ -547,7 +583,9 @@ def controller_step(gains, state, meas, scenario, dt):
     r2 = p_hat - p2
     J_E = ects_jacobian(g["alpha"], r1, r2, m["J"])
     xi = _s(g["null_gain"]) * joint_limit_gradient(m["q"], m["q_lo"], m["q_hi"])
-    qdot = dls_step(J_E, v_E, g["damping"], xi)
+    width = scenario.get("limit_width")
+    weights = None if width is None else limit_weights(m["q"], m["q_lo"], m["q_hi"], width)
+    qdot = dls_step(J_E, v_E, g["damping"], xi, scenario.get("null_eps", _EPS_NULL), weights)
 
     # 9. Clock.
     new_state = {

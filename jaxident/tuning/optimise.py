@@ -53,6 +53,12 @@ class TuneConfig:
     checkpoint: str = "period"  # rollout's checkpoint ("step": faster on a GPU at large batches)
     loss: LossConfig = LossConfig()
     start_gains: dict | None = None  # gains_json of where to start; None: the paper's
+    loop: str = "safe"  # scenarios.LOOPS; a run saved before loops existed used "paper"
+    max_force: float | None = None  # force limit of the references [N] (ALGORITHM.md §2.6)
+
+    def scenario_object(self):
+        """The `Scenario` this run tunes on: its name, with the loop and force limit."""
+        return get_scenario(self.scenario).with_loop(self.loop, self.max_force)
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -64,6 +70,7 @@ class TuneConfig:
         d = dict(d)
         d["free"] = tuple(d["free"])
         d["loss"] = LossConfig(**d["loss"])
+        d.setdefault("loop", "paper")  # written before the loop variants: the paper's loop
         return TuneConfig(**d)
 
 
@@ -115,7 +122,7 @@ _COMPILED: dict = {}
 
 
 def trials_for(cfg: TuneConfig, ranges, seed: int, n: int, start: int = 0) -> TrialParams:
-    sc = get_scenario(cfg.scenario)
+    sc = cfg.scenario_object()
     return sample_trials(
         seed,
         n,
@@ -162,7 +169,7 @@ def tune(
       log: called with one progress line per step (None: silent).
       stop_after: stop after this step index (for tests of interruption).
     """
-    scenario = get_scenario(cfg.scenario)
+    scenario = cfg.scenario_object()
     horizon = Horizon(seconds=cfg.horizon, record_hz=cfg.record_hz)
     problem = Problem(
         plant, scenario, horizon, cfg.free, cfg.loss, cfg.truncate_every, cfg.checkpoint

@@ -19,7 +19,7 @@ from jaxident import gains_io
 from jaxident.gains_io import gains_from_json
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import Scenario, get_scenario
+from jaxident.scenarios import Scenario
 from jaxident.tuning.checkpoint import to_jax, to_numpy
 from jaxident.tuning.loss import Problem, batch_loss, traces
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, TuneConfig, TuneResult, trials_for
@@ -104,7 +104,7 @@ def write_report(
     """Evaluate paper and tuned gains on training and held-out trials; write tuned.json
     and the two figures. The tuned gains are those of the best validation loss."""
     out = Path(out)
-    scenario = get_scenario(cfg.scenario)
+    scenario = cfg.scenario_object()
     fixed = res.fixed
     paper = paper_gains()
     tuned = from_unconstrained(to_jax(res.best_u), fixed)
