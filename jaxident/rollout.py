@@ -94,13 +94,23 @@ def rollout(
 CHECKPOINTS = ("period", "step", "none")
 
 
-def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every) -> Trace:
+def initial_carry(plant: Any, trial: TrialParams) -> tuple:
+    """The scan carry at t = 0: (plant state, controller state) of one trial."""
+    plant_state = plant.reset(trial)
+    return plant_state, controller.init(plant.measure(plant_state), trial.init)
+
+
+def period_body(plant: Any, gains: Gains, scenario: Scenario, horizon: Horizon, checkpoint: str):
+    """``body(carry, _) -> (carry, Trace sample)``: one recording period of `rollout`.
+
+    `rollout` scans it over the horizon; a caller may scan it over a part of
+    the horizon from a carry of its own (`initial_carry`, or the carry a
+    previous part returned) to run the horizon in segments.
+    """
     if checkpoint not in CHECKPOINTS:
         raise ValueError(f"checkpoint must be one of {CHECKPOINTS}, got {checkpoint!r}")
     dt = plant.dt
-    n_rec, per = horizon.layout(dt)
-    plant_state = plant.reset(trial)
-    ctrl_state = controller.init(plant.measure(plant_state), trial.init)
+    _, per = horizon.layout(dt)
 
     def control_step(carry, _):
         ps, cs = carry
@@ -145,7 +155,13 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
         )
         return carry, sample
 
-    body = record_period if checkpoint == "none" else jax.checkpoint(record_period)
+    return record_period if checkpoint == "none" else jax.checkpoint(record_period)
+
+
+def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every) -> Trace:
+    body = period_body(plant, gains, scenario, horizon, checkpoint)
+    n_rec, _ = horizon.layout(plant.dt)
+    plant_state, ctrl_state = initial_carry(plant, trial)
     if truncate_every is None:
         _, trace = jax.lax.scan(body, (plant_state, ctrl_state), None, length=n_rec)
         return trace
