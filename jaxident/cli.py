@@ -101,10 +101,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default: results)"
     )
-    from jaxident import alpha_study, tuning
+    from jaxident import alpha_study, study_cli, tuning
 
     tuning.add_parser(sub)
     alpha_study.add_parser(sub)
+    study_cli.add_parser(sub)
     return p
 
 
@@ -169,7 +170,7 @@ def load_gains(path: Path | None):
 def reproduce(args) -> int:
     import numpy as np
 
-    from jaxident import report, runner, validation
+    from jaxident import report, runner, study_cli, validation
     from jaxident.rollout import Horizon
 
     enable_compilation_cache()
@@ -201,7 +202,9 @@ def reproduce(args) -> int:
         f"on the {args.plant} plant, in one batch ...",
         flush=True,
     )
-    results, wall = runner.run_scenarios(plant, gains, runs, horizon)
+    progress = study_cli.reproduce_progress(len(runs) * args.trials, horizon, plant.dt)
+    results, wall = runner.run_scenarios(plant, gains, runs, horizon, **progress.runner_kwargs)
+    progress.close()
     header["wall_s"] = float(wall)  # the scenarios ran in one batch: one wall time
     print(f"  {wall:.1f} s (compilation included)")
     for sc, (trace, finite) in zip(scenarios, results, strict=True):
@@ -245,6 +248,10 @@ def main(argv=None) -> int:
             from jaxident import tuning
 
             return tuning.main(args)
+        if args.command in ("study", "replay"):
+            from jaxident import study_cli
+
+            return study_cli.main(args)
         if args.command == "alpha":
             from jaxident import alpha_study
 

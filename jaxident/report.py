@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxident import stats
 from jaxident.scenarios import Scenario
 from jaxident.types import Trace
 
@@ -58,12 +59,19 @@ def scenario_summary(scenario: Scenario, trace: Trace, finite: np.ndarray, wall_
         "peak_qdot_max": _finite_max(trace.qdot_peak, finite),
         "peak_force_max": _finite_max(trace.force_peak, finite),
         "wall_s": float(wall_s),
+        "tails": stats.tails(
+            stats.reduce_trace(trace, finite, at, _rate(trace), scenario), scenario
+        ),
     }
 
 
-# A joint closer to its limit than this fraction of its range counts as a hit
-# (MuJoCo's limit constraint engages at the limit itself).
-LIMIT_HIT_MARGIN = 1e-3
+def _rate(trace: Trace) -> float:
+    """Recording rate [Hz] of a trace (1 if it holds one sample)."""
+    t = np.asarray(trace.time).reshape(-1, np.shape(trace.time)[-1])[0]
+    return float(1.0 / (t[1] - t[0])) if t.size > 1 else 1.0
+
+
+LIMIT_HIT_MARGIN = stats.LIMIT_HIT_MARGIN
 
 
 def _limit_stats(trace: Trace, finite: np.ndarray) -> dict:
@@ -135,6 +143,7 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
                 "(diagnostic only). The gap is the disturbance (19), ṽ = −S(p̃_c) ω_r: "
                 "the filter's p̂_c converges only as fast as the constraint forces excite it.",
             ]
+    lines += ["", *tail_table(scenarios)]
     bad = {n: e["nonfinite_trials"] for n, e in extra.items() if e.get("nonfinite_trials")}
     if bad:
         lines += ["", "## Non-finite trials", ""]
@@ -142,8 +151,82 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+_NAMES = {"theta_t": "θ_t", "theta_k": "θ_k", "pc_error": "‖p_c − p̂_c‖"}
+
+
+def _g(x) -> str:
+    return "—" if x is None else f"{x:.4g}"
+
+
+def tail_table(scenarios: dict) -> list[str]:
+    """Markdown lines: p95/p99/max at 25 s, worse than start, non-finite, limit hits, peak force."""
+    lines = [
+        "## Tails",
+        "",
+        "At 25 s over the finite trials; 'worse' is the fraction of trials whose last sample "
+        "exceeds their t = 0 sample.",
+        "",
+        "| scenario | error | p95 | p99 | max | worse | non-finite | limit hits "
+        "| peak force p99 / max [N] |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in scenarios.items():
+        t = s["tails"]
+        f = t["peak_force_N"] or {}
+        for q, d in t["errors_at_report"].items():
+            d = d or {}
+            w = t["worse_than_start"][q]
+            lines.append(
+                f"| {name} | {_NAMES[q]} | {_g(d.get('p95'))} | {_g(d.get('p99'))} | "
+                f"{_g(d.get('max'))} | {'—' if w is None else f'{w:.3f}'} | "
+                f"{len(t['nonfinite_trials'])} | {len(t['joint_limit_trials'])} | "
+                f"{_g(f.get('p99'))} / {_g(f.get('max'))} |"
+            )
+    return lines
+
+
+# Above this many trials the figures draw percentile bands, not one line per trial.
+BAND_ABOVE = 100
+
+
+def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
+    """The 5–95 % band, the median and the mean of ``y`` (trials × samples) over ``t``."""
+    lo, med, hi = np.nanpercentile(y, [5, 50, 95], axis=0)
+    ax.fill_between(t, lo, hi, color="0.8", lw=0, label="5–95 %")
+    ax.plot(t, med, color="k", lw=1.2, label="median")
+    ax.plot(t, np.nanmean(y, 0), color="C3", lw=0.8, ls="--", label="mean")
+
+
+def plot_cdf(path: Path, finals: dict[str, dict[str, np.ndarray]], at_s: float) -> None:
+    """Empirical CDF of each error at ``at_s`` seconds, one line per scenario.
+
+    Args:
+      finals: ``{scenario: {error name: values over finite trials}}``.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    qs = [q for q in stats.ERRORS if any(q in f for f in finals.values())]
+    fig, axes = plt.subplots(1, len(qs), figsize=(4.2 * len(qs), 3.2), squeeze=False)
+    for ax, q in zip(axes[0], qs, strict=True):
+        for name, f in finals.items():
+            if q in f and np.size(f[q]):
+                x = np.sort(np.asarray(f[q]))
+                ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", label=name)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"{_NAMES[q]} at {at_s:g} s")
+        ax.grid(alpha=0.3, which="both")
+    axes[0][0].set_ylabel("fraction of trials ≤ x")
+    axes[0][-1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def plot_scenario(path: Path, scenario: Scenario, trace: Trace, finite: np.ndarray) -> None:
-    """Fig. 4–6 style: each trial in gray, the mean in black."""
+    """Fig. 4–6 style: each trial in gray, the mean in black (bands above 100 trials)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -156,18 +239,25 @@ def plot_scenario(path: Path, scenario: Scenario, trace: Trace, finite: np.ndarr
         panels.append(("theta_k", r"$\theta_k$ [rad]"))
     panels.append(("pc_error", r"$\|p_c - \hat p_c\|$ [m]"))
     t = np.asarray(trace.time)[0]
+    n = int(finite.sum())
     fig, axes = plt.subplots(len(panels), 1, figsize=(6, 2.2 * len(panels)), sharex=True)
     axes = np.atleast_1d(axes)
     for ax, (field, label) in zip(axes, panels, strict=True):
         y = np.asarray(getattr(trace, field))[finite]
-        ax.plot(t, y.T, color="0.7", lw=0.6)
-        if y.shape[0]:
-            ax.plot(t, y.mean(0), color="k", lw=1.5)
+        if n > BAND_ABOVE:
+            plot_bands(ax, t, y)
+        else:
+            ax.plot(t, y.T, color="0.7", lw=0.6)
+            if y.shape[0]:
+                ax.plot(t, y.mean(0), color="k", lw=1.5)
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     title = scenario.name.replace("_", " ")
-    axes[0].set_title(f"{title}: {int(finite.sum())} trials (gray), mean (black)")
+    what = "5–95 % band, median (black), mean (red)" if n > BAND_ABOVE else "gray, mean (black)"
+    axes[0].set_title(f"{title}: {n} trials ({what})")
+    if n > BAND_ABOVE:
+        axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -10,7 +10,7 @@ import jax
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxident.rollout import Horizon, all_finite, rollout
+from jaxident.rollout import Horizon, all_finite, initial_carry, period_body, rollout
 from jaxident.scenarios import Scenario, ScenarioData
 from jaxident.types import Gains, Trace, TrialParams
 
@@ -79,6 +79,8 @@ def run(
     horizon: Horizon = Horizon(),
     devices=None,
     chunk: int = DEFAULT_CHUNK,
+    segment: int | None = None,
+    progress=None,
 ) -> tuple[Trace, np.ndarray, float]:
     """Run a batch of trials and bring the decimated traces to the host.
 
@@ -88,16 +90,42 @@ def run(
     was requested in. With more than one device each call shards the trial
     axis over a 1-D mesh.
 
+    Args:
+      segment: if set, each chunk runs the horizon in calls of ``segment``
+        recording periods (`Segmented`), so control comes back to the host
+        (and to ``progress``) between them; None: one call per chunk.
+      progress: optional object with ``advance(trials, periods)`` (see
+        `jaxident.progress.Progress`), told after every call.
+
     Returns:
       The trace as NumPy arrays (trials × samples × …), the per-trial
       ``all_finite`` flags, and the wall time in seconds (compilation included).
     """
-    fn = compiled_batch(plant, scenario, horizon)
-    return _call_in_chunks(lambda block: fn(gains, block), trials, devices, chunk)
+    if segment is not None:
+        seg = Segmented(plant, horizon, segment, scenario)
+        call = lambda block, keep: seg.run(gains, block, progress=progress, keep=keep)
+    else:
+        fn = compiled_batch(plant, scenario, horizon)
+        call = _whole(lambda block: fn(gains, block), horizon.layout(plant.dt)[0], progress)
+    return _call_in_chunks(call, trials, devices, chunk, progress)
 
 
-def _call_in_chunks(call, batch, devices, chunk):
-    """``call`` on fixed-shape blocks of ``chunk`` × devices rows of ``batch`` (padded)."""
+def _whole(fn, n_rec, progress):
+    """A one-call-per-chunk ``call(block, keep)`` that reports the chunk to ``progress``."""
+
+    def call(block, keep):
+        out = fn(block)
+        if progress is not None:
+            jax.block_until_ready(out)
+            progress.advance(keep, n_rec)
+        return out
+
+    return call
+
+
+def _call_in_chunks(call, batch, devices, chunk, progress=None):
+    """``call(block, keep)`` on fixed-shape blocks of ``chunk`` × devices rows of ``batch``
+    (padded; ``keep`` of its rows are real trials)."""
     if chunk <= 0:
         raise ValueError(f"chunk must be a positive number of trials, got {chunk}")
     devices = jax.devices() if devices is None else list(devices)
@@ -114,10 +142,12 @@ def _call_in_chunks(call, batch, devices, chunk):
             block = shard_trials(block, mesh)
         elif devices:
             block = jax.device_put(block, devices[0])
-        trace, finite = call(block)
         keep = min(per_call, n - start)
+        trace, finite = call(block, keep)
         traces.append(jax.tree_util.tree_map(lambda x, k=keep: np.asarray(x)[:k], trace))
         flags.append(np.asarray(finite)[:keep])
+        if progress is not None and hasattr(progress, "chunk_done"):
+            progress.chunk_done()
     trace = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *traces)
     return trace, np.concatenate(flags), time.perf_counter() - t0
 
@@ -129,6 +159,8 @@ def run_scenarios(
     horizon: Horizon = Horizon(),
     devices=None,
     chunk: int | None = None,
+    segment: int | None = None,
+    progress=None,
 ) -> tuple[list[tuple[Trace, np.ndarray]], float]:
     """Several scenarios' trials in one batch: one compilation, one pass over time.
 
@@ -137,7 +169,7 @@ def run_scenarios(
     experiments cost about as much as one. Same chunking as `run`, with
     ``chunk`` defaulting to ``DEFAULT_CHUNK`` × the number of scenarios; a
     trial's result agrees with `run`'s to float32 rounding (another batch
-    shape), not bit for bit.
+    shape), not bit for bit. ``segment`` and ``progress`` as in `run`.
 
     Returns:
       [(trace, all_finite) per scenario, in order], and the wall time [s].
@@ -146,17 +178,130 @@ def run_scenarios(
     host = [jax.device_get(t) for _, t in runs]
     trials = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *host)
     data = ScenarioData.stack([sc for sc, _ in runs], counts)
-    fn = compiled_mixed_batch(plant, horizon)
     chunk = DEFAULT_CHUNK * len(runs) if chunk is None else chunk
-    trace, finite, wall = _call_in_chunks(
-        lambda block: fn(gains, *block), (trials, data), devices, chunk
-    )
+    if segment is not None:
+        seg = Segmented(plant, horizon, segment)
+        call = lambda block, keep: seg.run(gains, *block, progress=progress, keep=keep)
+    else:
+        fn = compiled_mixed_batch(plant, horizon)
+        call = _whole(lambda block: fn(gains, *block), horizon.layout(plant.dt)[0], progress)
+    trace, finite, wall = _call_in_chunks(call, (trials, data), devices, chunk, progress)
     bounds = np.cumsum([0] + counts)
     out = [
         (jax.tree_util.tree_map(lambda x, a=a, b=b: x[a:b], trace), finite[a:b])
         for a, b in zip(bounds[:-1], bounds[1:], strict=True)
     ]
     return out, wall
+
+
+class Segmented:
+    """A batched rollout run as a sequence of calls of ``segment`` recording periods.
+
+    The first call builds the carry (`rollout.initial_carry`), each later one
+    is ``jit(vmap(scan(rollout.period_body, carry, length=segment)))`` from
+    the carry the previous call returned, so control comes back to the host
+    between segments (progress, streaming) while the arithmetic of every
+    control step is the one `rollout` scans. On the CPU the concatenated
+    trace equals `rollout`'s bit for bit (tests/test_study.py); elsewhere
+    treat it as equal to float rounding, and keep ``segment`` fixed within a
+    study (it is recorded with the chunk).
+
+    Args:
+      plant: the plant.
+      horizon: static timing; its samples are cut into segments of
+        ``segment`` periods (the last one shorter if they do not divide).
+      segment: recording periods per call.
+      scenario: a static `Scenario`, or None to take per-trial `ScenarioData`
+        as a third argument (mixed batches, as `run_scenarios`).
+      reduce: optional ``reduce(trace) -> pytree`` applied on the device to
+        one trial's segment trace before it comes back (to bring back less
+        than the whole trace); ``all_finite`` is taken before it.
+    """
+
+    def __init__(self, plant, horizon: Horizon, segment: int, scenario=None, reduce=None):
+        if segment <= 0:
+            raise ValueError(f"segment must be a positive number of periods, got {segment}")
+        self.plant, self.horizon, self.scenario, self.reduce = plant, horizon, scenario, reduce
+        self.n_rec, self.per = horizon.layout(plant.dt)
+        self.segment = min(int(segment), self.n_rec)
+
+    def init_fn(self) -> Callable:
+        """``jit(vmap(initial_carry))`` over trials."""
+        key = (self.plant, "init")
+        if key not in _COMPILED:
+
+            def one(trial):
+                with jax.default_matmul_precision("highest"):
+                    return initial_carry(self.plant, trial)
+
+            _COMPILED[key] = jax.jit(jax.vmap(one))
+        return _COMPILED[key]
+
+    def advance_fn(self, periods: int) -> Callable:
+        """``f(gains, carry, scenario_data) -> (carry, out, finite)`` for ``periods`` periods."""
+        sc = self.scenario
+        key = (self.plant, sc if sc is not None else "mixed", self.horizon, periods, self.reduce)
+        if key not in _COMPILED:
+            plant, horizon, reduce = self.plant, self.horizon, self.reduce
+
+            def one(gains, carry, data):
+                with jax.default_matmul_precision("highest"):
+                    body = period_body(plant, gains, data if sc is None else sc, horizon, "period")
+                    carry, trace = jax.lax.scan(body, carry, None, length=periods)
+                out = trace if reduce is None else reduce(trace)
+                return carry, out, all_finite(trace)
+
+            in_axes = (None, 0, 0 if sc is None else None)
+            _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=in_axes))
+        return _COMPILED[key]
+
+    def segments(self, gains: Gains, trials: TrialParams, data: ScenarioData | None = None):
+        """Yield ``(first period, periods, out, finite)`` per segment, out on the device."""
+        carry = self.init_fn()(trials)
+        for start in range(0, self.n_rec, self.segment):
+            k = min(self.segment, self.n_rec - start)
+            carry, out, finite = self.advance_fn(k)(gains, carry, data)
+            yield start, k, out, finite
+
+    def run(self, gains, trials, data=None, progress=None, keep=None):
+        """The whole horizon: (outputs concatenated over time, as NumPy; finite flags).
+
+        ``progress.advance(keep, periods)`` is called after each segment
+        (``keep``: the number of real trials in the block, default all).
+        """
+        outs, flags = [], None
+        for _, k, out, finite in self.segments(gains, trials, data):
+            out, finite = jax.device_get((out, finite))
+            outs.append(out)
+            flags = finite if flags is None else flags & finite
+            if progress is not None:
+                n = np.asarray(finite).shape[0] if keep is None else keep
+                progress.advance(n, k)
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *outs), flags
+
+    def bytes_per_trial(self, gains: Gains, trials: TrialParams, data=None) -> float:
+        """Device memory per trial of one segment call, from XLA's memory analysis.
+
+        Compiles the segment call at the batch of ``trials`` and at twice it
+        (arguments, outputs and temporaries; ``memory_analysis`` of the
+        compiled executable) and returns the slope, so fixed costs do not
+        count per trial.
+        """
+        sizes = []
+        for reps in (1, 2):
+            tr = jax.tree_util.tree_map(lambda x, r=reps: np.concatenate([x] * r), trials)
+            dd = (
+                None
+                if data is None
+                else jax.tree_util.tree_map(lambda x, r=reps: np.concatenate([x] * r), data)
+            )
+            carry = jax.eval_shape(self.init_fn(), tr)
+            m = self.advance_fn(self.segment).lower(gains, carry, dd).compile().memory_analysis()
+            if m is None:
+                raise ValueError("this backend gives no memory analysis: pass --chunk N")
+            sizes.append(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+        n = jax.tree_util.tree_leaves(trials)[0].shape[0]
+        return max(sizes[1] - sizes[0], 1) / n
 
 
 def run_chunked(
@@ -170,6 +315,8 @@ def run_chunked(
     sample: Callable[[int, int], TrialParams],
     devices=None,
     progress: Callable[[int, int], None] | None = None,
+    compute: Callable[[TrialParams, int], dict[str, np.ndarray]] | None = None,
+    settings: dict | None = None,
 ) -> dict:
     """Run ``n_trials`` in chunks, streaming each chunk's decimated traces to disk.
 
@@ -184,6 +331,11 @@ def run_chunked(
         (e.g. ``lambda s, n: sample_trials(seed, n, start=s)``).
       chunk: trials per chunk and per device call.
       progress: optional callback ``progress(done_trials, n_trials)``.
+      compute: optional ``compute(trials, n) -> {name: array}``: what to
+        store for a chunk of ``n`` real trials (leading axis n). Default:
+        the whole decimated trace of `run` at this chunk.
+      settings: further settings that a rerun must match (recorded in the
+        index next to the run's own).
 
     Returns:
       The index: ``{"n_trials", "chunk", "scenario", "chunks": {start: file}}``.
@@ -201,6 +353,7 @@ def run_chunked(
         "horizon_s": horizon.seconds,
         "record_hz": horizon.record_hz,
         "dt": plant.dt,
+        **(settings or {}),
     }
     index = {**config, "chunks": {}}
     if index_path.exists():
@@ -218,15 +371,19 @@ def run_chunked(
             continue
         n = min(chunk, n_trials - start)
         trials = sample(start, n)
-        trace, finite, wall = run(plant, gains, trials, scenario, horizon, devices, chunk)
-        arrays = {f: np.asarray(getattr(trace, f))[:n] for f in trace._fields}
+        t0 = time.perf_counter()
+        if compute is None:
+            trace, finite, _ = run(plant, gains, trials, scenario, horizon, devices, chunk)
+            arrays = {f: np.asarray(getattr(trace, f))[:n] for f in trace._fields}
+            arrays["all_finite"] = finite[:n]
+        else:
+            arrays = compute(trials, n)
         name = f"chunk_{start:07d}.npz"
         tmp = out / (name + ".tmp.npz")
         np.savez(
             tmp,
-            all_finite=finite[:n],
             trial_index=np.arange(start, start + n),
-            wall_s=wall,
+            wall_s=time.perf_counter() - t0,
             **arrays,
         )
         tmp.replace(out / name)

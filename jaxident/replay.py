@@ -1,0 +1,119 @@
+"""Replay one trial of a study alone, at the full control rate: the way to look at a failure.
+
+The trial is drawn again from (seed, index) and run as a batch of one with
+one recorded sample per control step. Its batch shape and recording layout
+differ from the study's chunk, so XLA compiles another program: the replay
+equals the study's trial to float32 rounding, not bit for bit
+(tests/test_study.py checks it at ``REPLAY_ATOL``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from jaxident import runner, study
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+
+
+def replay(
+    out,
+    plant: Any,
+    ranges,
+    scenario: str | None,
+    index: int,
+    seed: int | None = None,
+    record_hz: float | None = None,
+) -> dict:
+    """Rerun trial ``index`` of a study in ``out`` and write its NPZ trace and figure.
+
+    Args:
+      out: the study's directory (its settings give the plant, gains, horizon).
+      plant, ranges: the plant the study ran on and its trial ranges.
+      scenario: scenario name; may be None if the study ran only one.
+      index: the trial's index in its seed's draw.
+      seed: another seed than the study's (e.g. from a worst-trials table).
+      record_hz: recording rate (default: the control rate, every step).
+
+    Returns:
+      ``{"trace": {field: array}, "finite", "npz", "png", "study": row or None}``
+      where ``study`` holds the study's stored per-trial results for this trial.
+    """
+    out = Path(out)
+    st = study.load_settings(out)
+    names = st["scenarios"]
+    if scenario is None:
+        if len(names) > 1:
+            raise ValueError(f"the study ran {', '.join(names)}: pass --scenario NAME")
+        scenario = names[0]
+    if scenario not in names:
+        raise ValueError(f"the study ran {', '.join(names)}, not {scenario!r}")
+    seed = st["seed"] if seed is None else int(seed)
+    if not 0 <= index < (st["trials"] if seed == st["seed"] else 2**31):
+        raise ValueError(f"--trial must be in [0, {st['trials']}), got {index}")
+    sc = get_scenario(scenario)
+    rate = round(1.0 / plant.dt, 6) if record_hz is None else record_hz
+    horizon = Horizon(seconds=st["horizon_s"], record_hz=rate)
+    trials = study.sampler(plant, ranges, {**st, "seed": seed}, sc)(index, 1)
+    trace, finite, _ = runner.run(plant, study.gains_of(st), trials, sc, horizon, chunk=1)
+    arrays = {f: np.asarray(getattr(trace, f))[0] for f in trace._fields}
+    rdir = out / "replay"
+    rdir.mkdir(exist_ok=True)
+    stem = f"{scenario}_seed{seed}_trial{index}"
+    npz = rdir / f"{stem}.npz"
+    np.savez(npz, all_finite=finite[0], seed=seed, index=index, **arrays)
+    png = rdir / f"{stem}.png"
+    plot_trial(png, sc, arrays, title=f"{scenario}, seed {seed}, trial {index}")
+    row = None
+    if seed == st["seed"]:
+        try:
+            res = study.load_results(out, scenario, series=True)
+            hit = np.nonzero(res["trial_index"] == index)[0]
+            if hit.size:
+                row = {k: v[hit[0]] for k, v in res.items()}
+        except (OSError, KeyError, ValueError):
+            row = None
+    return {"trace": arrays, "finite": bool(finite[0]), "npz": npz, "png": png, "study": row}
+
+
+def plot_trial(path: Path, scenario, tr: dict, title: str = "") -> None:
+    """Estimates, errors, measured wrench, joint speeds and joint-limit margin of one trial."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = tr["time"]
+    fig, ax = plt.subplots(3, 2, figsize=(11, 8), sharex=True)
+    for i, c in enumerate("xyz"):
+        ax[0, 0].plot(t, tr["t_hat"][:, i], label=f"t̂_{c}", color=f"C{i}")
+        ax[0, 0].plot(t, tr["k_hat"][:, i], label=f"k̂_{c}", color=f"C{i}", ls="--")
+        ax[0, 1].plot(t, tr["p_hat"][:, i], label=f"p̂_c,{c}", color=f"C{i}")
+    ax[0, 0].set_ylabel("t̂ (—), k̂ (--), world")
+    ax[0, 1].set_ylabel("p̂_c [m]")
+    for q, label in (("theta_t", "θ_t [rad]"), ("theta_k", "θ_k [rad]"), ("pc_error", "‖p̃_c‖ [m]")):
+        ax[1, 0].semilogy(t, np.maximum(tr[q], 1e-9), label=label)
+    ax[1, 0].set_ylabel("errors")
+    f, tau = tr["f"], tr["tau"]
+    for s in range(f.shape[1]):
+        ax[1, 1].plot(t, np.linalg.norm(f[:, s], axis=-1), label=f"‖f‖ sensor {s}")
+        ax[1, 1].plot(t, np.linalg.norm(tau[:, s], axis=-1), ls="--", label=f"‖τ‖ sensor {s}")
+    ax[1, 1].set_ylabel("wrench [N, N m]")
+    ax[2, 0].semilogy(t, np.maximum(tr["qdot_peak"], 1e-9))
+    ax[2, 0].set_ylabel("max |q̇| [rad/s]")
+    ax[2, 1].plot(t, tr["limit_margin"])
+    ax[2, 1].axhline(0, color="r", lw=0.8)
+    ax[2, 1].set_ylabel("joint-limit margin (fraction of range)")
+    for a in ax.flat:
+        a.grid(alpha=0.3)
+        if a.get_legend_handles_labels()[0]:
+            a.legend(fontsize=7)
+    for a in ax[-1]:
+        a.set_xlabel("time [s]")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,206 @@
+"""Distributions over trials: per-trial reductions of a trace, quantiles, worst trials.
+
+Used by `jaxident reproduce` (whole traces in memory) and by `jaxident study`
+(traces streamed in time segments, reduced as they arrive), so both report
+the same statistics the same way.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# The errors a summary reports, and the fields of a trace the reductions read.
+ERRORS = ("theta_t", "theta_k", "pc_error")
+FIELDS = (*ERRORS, "pc_error_perp", "force_peak", "qdot_peak", "limit_margin")
+
+# Convergence: the estimated angles below this [rad] and ‖p_c − p̂_c‖ below
+# CONVERGED_PC [m], from some sample to the end of the run.
+CONVERGED_THETA = 0.05
+CONVERGED_PC = 0.02
+
+# A joint closer to its limit than this fraction of its range counts as a hit
+# (MuJoCo's limit constraint engages at the limit itself).
+LIMIT_HIT_MARGIN = 1e-3
+
+QUANTILES = (5, 50, 95, 99)
+N_WORST = 10
+
+
+def estimated(scenario) -> tuple[str, ...]:
+    """The errors a scenario estimates: θ_t if it translates, θ_k if it rotates, and p_c."""
+    out = ("theta_t",) if scenario.translate else ()
+    out += ("theta_k",) if scenario.rotate else ()
+    return (*out, "pc_error")
+
+
+class TrialReducer:
+    """Per-trial reductions of a trace fed in time segments (host side, NumPy).
+
+    Args:
+      n: number of trials (leading axis of every segment).
+      n_samples: recorded samples per trial over the horizon.
+      record_hz: rate of the samples (sample j is at t = j / record_hz).
+      report_index: the sample reported as "at the report time".
+      angles: the angle errors that must converge (`estimated` without p_c).
+      store_every: keep every this-many-th sample of the errors as a series
+        (for percentile bands); 0 keeps none.
+    """
+
+    def __init__(
+        self,
+        n: int,
+        n_samples: int,
+        record_hz: float,
+        report_index: int,
+        angles: tuple[str, ...],
+        store_every: int = 0,
+    ):
+        self.n, self.n_samples, self.record_hz = n, n_samples, record_hz
+        self.report_index, self.angles, self.store_every = report_index, angles, store_every
+        self.out: dict[str, np.ndarray] = {
+            "finite": np.ones(n, bool),
+            "peak_force": np.full(n, -np.inf, np.float32),
+            "peak_qdot": np.full(n, -np.inf, np.float32),
+            "min_margin": np.full(n, np.inf, np.float32),
+        }
+        self.last_bad = np.full(n, -1, np.int64)
+        self.series: dict[str, list] = {q: [] for q in ERRORS}
+
+    def add(self, start: int, seg: dict[str, np.ndarray], finite: np.ndarray | None = None):
+        """Take samples ``start … start + k − 1`` (each field of shape (n, k))."""
+        o = self.out
+        k = np.asarray(seg["theta_t"]).shape[1]
+        if finite is not None:
+            o["finite"] &= np.asarray(finite, bool)
+        # np.max propagates NaN: a non-finite trial's peak reads NaN.
+        o["peak_force"] = np.maximum(o["peak_force"], np.max(seg["force_peak"], 1))
+        o["peak_qdot"] = np.maximum(o["peak_qdot"], np.max(seg["qdot_peak"], 1))
+        o["min_margin"] = np.minimum(o["min_margin"], np.min(seg["limit_margin"], 1))
+        for q in (*ERRORS, "pc_error_perp"):
+            x = np.asarray(seg[q])
+            if start == 0:
+                o[f"{q}_initial"] = x[:, 0].astype(np.float32)
+            if start <= self.report_index < start + k:
+                o[f"{q}_at_report"] = x[:, self.report_index - start].astype(np.float32)
+            if start + k == self.n_samples:
+                o[f"{q}_final"] = x[:, -1].astype(np.float32)
+        ok = np.asarray(seg["pc_error"]) < CONVERGED_PC  # NaN compares False: not converged
+        for q in self.angles:
+            ok &= np.asarray(seg[q]) < CONVERGED_THETA
+        bad = ~ok
+        any_bad = bad.any(1)
+        last = k - 1 - np.argmax(bad[:, ::-1], 1)
+        self.last_bad = np.where(any_bad, start + last, self.last_bad)
+        if self.store_every:
+            first = (-start) % self.store_every
+            for q in ERRORS:
+                self.series[q].append(np.asarray(seg[q])[:, first :: self.store_every])
+
+    def result(self) -> dict[str, np.ndarray]:
+        """Per-trial arrays: ``{q}_initial/_at_report/_final``, peaks, margin, convergence.
+
+        ``converge_s`` is the first time from which the run stays converged
+        (NaN: not converged at the end); ``series_{q}`` the stored samples.
+        """
+        o = dict(self.out)
+        idx = self.last_bad + 1
+        o["converge_s"] = np.where(idx < self.n_samples, idx / self.record_hz, np.nan).astype(
+            np.float32
+        )
+        if self.store_every:
+            for q in ERRORS:
+                o[f"series_{q}"] = np.concatenate(self.series[q], 1).astype(np.float32)
+        return o
+
+
+def reduce_trace(trace, finite, report_index: int, record_hz: float, scenario, store_every=0):
+    """`TrialReducer` over a whole trace in memory (a `Trace` of trials × samples)."""
+    n, n_samples = np.asarray(trace.theta_t).shape
+    angles = tuple(q for q in estimated(scenario) if q != "pc_error")
+    r = TrialReducer(n, n_samples, record_hz, report_index, angles, store_every)
+    r.add(0, {f: np.asarray(getattr(trace, f)) for f in FIELDS}, finite)
+    return r.result()
+
+
+def distribution(x: np.ndarray) -> dict | None:
+    """mean, std, p5, p50, p95, p99, max of the finite values (None if there are none).
+
+    Quantiles are NumPy's default (linear interpolation between order statistics).
+    """
+    x = np.asarray(x, np.float64)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return None
+    q = np.percentile(x, QUANTILES)
+    out = {"n": int(x.size), "mean": float(x.mean()), "std": float(x.std())}
+    out.update({f"p{p}": float(v) for p, v in zip(QUANTILES, q, strict=True)})
+    out["max"] = float(x.max())
+    return out
+
+
+def worst(values: np.ndarray, index: np.ndarray, seed: int, ok: np.ndarray, n=N_WORST):
+    """The ``n`` largest ``values`` among ``ok`` trials: [{seed, index, value}], largest first."""
+    v = np.where(ok, np.asarray(values, np.float64), -np.inf)
+    order = np.argsort(-v, kind="stable")[: min(n, int(ok.sum()))]
+    return [{"seed": int(seed), "index": int(index[i]), "value": float(v[i])} for i in order]
+
+
+def summarize(res: dict, scenario, seed: int, index: np.ndarray | None = None) -> dict:
+    """Distributions of one scenario's per-trial reductions (`TrialReducer.result`).
+
+    Statistics are over the finite trials; non-finite and joint-limit trials
+    are listed by index. ``worse_than_start``: the fraction of finite trials
+    whose last sample of an error exceeds its t = 0 sample.
+    """
+    finite = np.asarray(res["finite"], bool)
+    n = finite.size
+    index = np.arange(n) if index is None else np.asarray(index)
+    qs = estimated(scenario)
+    errors, worse = {}, {}
+    for q in qs:
+        at = np.asarray(res[f"{q}_at_report"])
+        errors[q] = {
+            "initial": distribution(res[f"{q}_initial"][finite]),
+            "at_report": distribution(at[finite]),
+        }
+        fin = res[f"{q}_final"][finite]
+        worse[q] = float(np.mean(fin > res[f"{q}_initial"][finite])) if finite.any() else None
+    conv = np.asarray(res["converge_s"])[finite]
+    margin = np.asarray(res["min_margin"])
+    hits = finite & (margin < LIMIT_HIT_MARGIN)
+    out = {
+        "n_trials": int(n),
+        "n_finite": int(finite.sum()),
+        "errors": errors,
+        "worse_than_start": worse,
+        "convergence": {
+            "criterion": f"{', '.join(q for q in qs if q != 'pc_error')} < {CONVERGED_THETA} "
+            f"rad and pc_error < {CONVERGED_PC} m until the end",
+            "fraction_never": float(np.mean(np.isnan(conv))) if conv.size else None,
+            "time_s": distribution(conv),
+        },
+        "nonfinite_trials": [int(i) for i in index[~finite]],
+        "joint_limit_trials": [int(i) for i in index[hits]],
+        "min_margin": float(margin[finite].min()) if finite.any() else None,
+        "peak_force_N": distribution(np.asarray(res["peak_force"])[finite]),
+        "peak_qdot_rad_s": distribution(np.asarray(res["peak_qdot"])[finite]),
+        "worst": {
+            **{f"{q}_at_report": worst(res[f"{q}_at_report"], index, seed, finite) for q in qs},
+            "peak_force": worst(res["peak_force"], index, seed, finite),
+        },
+    }
+    return out
+
+
+def tails(res: dict, scenario, index: np.ndarray | None = None) -> dict:
+    """The tail block of `reproduce`'s summary.json: p95/p99/max, worse-than-start, peaks."""
+    s = summarize(res, scenario, 0, index)
+    keys = ("p95", "p99", "max")
+    pick = lambda d, ks: None if d is None else {k: d[k] for k in ks}
+    return {
+        "errors_at_report": {q: pick(s["errors"][q]["at_report"], keys) for q in s["errors"]},
+        "worse_than_start": s["worse_than_start"],
+        "nonfinite_trials": s["nonfinite_trials"],
+        "joint_limit_trials": s["joint_limit_trials"],
+        "peak_force_N": pick(s["peak_force_N"], ("p50", "p95", "p99", "max")),
+    }

@@ -1,0 +1,510 @@
+"""Monte-Carlo studies streamed to disk in chunks: settings, resume, summaries of distributions.
+
+A study runs N trials per scenario in fixed-shape chunks (`runner.run_chunked`),
+each chunk's horizon in segments (`runner.Segmented`) whose outputs are
+reduced on the host as they arrive (`stats.TrialReducer`): only per-trial
+numbers and a decimated series of the errors reach the disk, and only one
+chunk is in memory. ``DIR/settings.json`` records everything a trial's
+result depends on — the seed and the trial's index, and also the chunk and
+the segment length, because XLA compiles another program for another batch
+shape and may fuse and reduce in another order, which in float32 changes the
+last bits of a trajectory that a 30 000-step closed loop then carries. A
+resumed run reuses the recorded chunk, so its results are bit-identical to an
+uninterrupted run's; a rerun with other settings into the same DIR is refused.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from jaxident import report, runner, stats, validation
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.trials import sample_trials
+from jaxident.types import Gains
+
+SETTINGS = "settings.json"
+VERSION = 1
+
+# Largest chunk `--chunk auto` picks, per plant and backend (trials per call,
+# all devices together). Throughput stops growing well before memory runs out
+# (benchmarks/README.md): on an H100 the analytic loop steps 1.18e8/s at
+# 16 384 and 1.63e8/s at 65 536 (875 MB), only 1.81e8/s at 262 144; MJX 2.1e6/s
+# at 8 192 and, on an H200, 3.5e6/s at 65 536 (1.8 GB) — 16 384 keeps one MJX
+# chunk of 30 s near 3 minutes, the work a kill can lose. On the 2-core CPU
+# the analytic loop gains little past 512 (4.1e5 steps/s, 1.8e5 at 64) and
+# MJX past 40 (1.0e4 steps/s).
+CHUNK_CAPS = {
+    ("analytic", "gpu"): 65536,
+    ("analytic", "cpu"): 1024,
+    ("mjx", "gpu"): 16384,
+    ("mjx", "cpu"): 64,
+}
+DEFAULT_CAP = 1024
+# Fraction of the free memory a chunk may plan for: XLA's analysis covers the
+# segment call (arguments, outputs, temporaries), not the reset, the
+# allocator's fragmentation or the host's copies of the outputs.
+MEMORY_SAFETY = 0.5
+# The probe batch compiled for the memory analysis (one extra compilation).
+PROBE_TRIALS = 16
+# Errors kept as series (for the percentile bands) at this rate [Hz].
+STORE_HZ = 10.0
+DEFAULT_SEGMENT_S = 1.0
+# Largest IK residual of a reachable trial (`plants.mjx.check_reachable`'s default).
+REACH_TOL = 1e-3
+
+
+def _backend() -> str:
+    b = jax.default_backend()
+    return "gpu" if b in ("gpu", "cuda", "rocm") else b
+
+
+def settings_for(
+    *,
+    plant: str,
+    scenarios: list[str],
+    trials: int,
+    seed: int,
+    horizon_s: float,
+    initial_error: float,
+    gains: Gains,
+    dt: float,
+    sensors: int,
+    chunk: int | None,
+    segment_s: float = DEFAULT_SEGMENT_S,
+    report_s: float = report.REPORT_TIME_S,
+    record_hz: float = 100.0,
+    robot: str | None = None,
+) -> dict:
+    """Every setting a study's results depend on, as JSON data (``chunk`` None: auto)."""
+    for name in scenarios:
+        get_scenario(name)
+    horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
+    n_rec, _ = horizon.layout(dt)
+    segment = max(1, round(segment_s * record_hz))
+    store_every = max(1, round(record_hz / STORE_HZ))
+    if not 0 < report_s <= horizon_s:
+        raise ValueError(f"--report-time must be in (0, horizon = {horizon_s:g}] s, got {report_s}")
+    return {
+        "version": VERSION,
+        "plant": plant,
+        "robot": robot,
+        "scenarios": list(scenarios),
+        "trials": int(trials),
+        "seed": int(seed),
+        "horizon_s": float(horizon_s),
+        "record_hz": float(record_hz),
+        "samples": int(n_rec),
+        "control_hz": float(round(1.0 / dt, 6)),
+        "sensors": int(sensors),
+        "initial_error": float(initial_error),
+        "gains": {k: np.asarray(v).tolist() for k, v in gains._asdict().items()},
+        "chunk": chunk,
+        "segment": int(min(segment, n_rec)),
+        "store_every": int(store_every),
+        "report_s": float(report_s),
+        "backend": _backend(),
+        "devices": len(jax.devices()),
+        "jax": jax.__version__,
+    }
+
+
+def gains_of(settings: dict) -> Gains:
+    """The `Gains` recorded in a study's settings."""
+    return Gains(**{k: np.asarray(v, np.float32) for k, v in settings["gains"].items()})
+
+
+def horizon_of(settings: dict) -> Horizon:
+    return Horizon(seconds=settings["horizon_s"], record_hz=settings["record_hz"])
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, allow_nan=False))
+    tmp.replace(path)
+
+
+def load_settings(out) -> dict:
+    """``DIR/settings.json``, or a ValueError saying DIR holds no study."""
+    path = Path(out) / SETTINGS
+    if not path.exists():
+        raise ValueError(f"{out} holds no study ({SETTINGS} is missing); run 'jaxident study'")
+    return json.loads(path.read_text())
+
+
+def prepare(out, settings: dict) -> dict:
+    """Record the settings in a new DIR, or check them against the DIR's.
+
+    A ``chunk`` of None (auto) adopts the recorded chunk. Returns the
+    recorded settings.
+
+    Raises:
+      ValueError: naming each differing setting with its recorded and new value.
+    """
+    out = Path(out)
+    path = out / SETTINGS
+    if not path.exists():
+        return settings
+    old = json.loads(path.read_text())
+    new = dict(settings)
+    if new["chunk"] is None:
+        new["chunk"] = old.get("chunk")
+    differ = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k)]
+    if differ:
+        shown = "; ".join(
+            f"{k}: {'(gains)' if k == 'gains' else old.get(k)} → "
+            f"{'(other gains)' if k == 'gains' else new.get(k)}"
+            for k in differ
+        )
+        raise ValueError(
+            f"{out} holds a study with other settings ({shown}); rerun with the recorded "
+            "settings to resume, or use another --out"
+        )
+    return old
+
+
+def _host_available() -> int:
+    """Bytes of host memory available (MemAvailable), or free pages if unknown."""
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemAvailable:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+
+
+def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, probe, n_store: int):
+    """The largest chunk that fits in ``MEMORY_SAFETY`` of the free memory, up to the cap.
+
+    Args:
+      seg: the segmented rollout the study runs.
+      probe: a batch of `PROBE_TRIALS` trials to compile the memory analysis at.
+      n_store: numbers kept on the host per trial (series and reductions).
+
+    Returns:
+      (chunk, details for the settings' record).
+    """
+    backend = _backend()
+    n_dev = len(jax.devices())
+    device_bpt = seg.bytes_per_trial(gains, probe)
+    host_bpt = 4 * (len(stats.FIELDS) * seg.segment + n_store)
+    host = _host_available()
+    if backend == "cpu":
+        fit = MEMORY_SAFETY * host / (device_bpt + host_bpt)
+    else:
+        free = []
+        for d in jax.devices():
+            m = d.memory_stats() or {}
+            if "bytes_limit" in m:
+                free.append(m["bytes_limit"] - m.get("bytes_in_use", 0))
+        dev_fit = MEMORY_SAFETY * min(free) * n_dev / device_bpt if free else float("inf")
+        fit = min(dev_fit, MEMORY_SAFETY * host / host_bpt)
+    cap = CHUNK_CAPS.get((plant_name, backend), DEFAULT_CAP)
+    chunk = int(min(cap, fit))
+    chunk -= chunk % n_dev
+    if chunk < n_dev:
+        raise ValueError(
+            f"not even {n_dev} trial(s) fit the free memory ({device_bpt:.3g} B a trial): "
+            "pass a smaller --chunk N or free memory"
+        )
+    info = {"bytes_per_trial": float(device_bpt), "fit": float(fit), "cap": cap}
+    return chunk, info
+
+
+def _reduce(trace):
+    """What a segment brings back: the fields the reductions read."""
+    return {f: getattr(trace, f) for f in stats.FIELDS}
+
+
+def sampler(plant: Any, ranges, settings: dict, scenario):
+    """``sample(start, n)``: a scenario's trials ``start … start + n − 1``, validated."""
+
+    def sample(start: int, n: int):
+        trials = sample_trials(
+            settings["seed"],
+            n,
+            ranges,
+            settings["initial_error"],
+            estimate_t=scenario.translate,
+            estimate_k=scenario.rotate,
+            start=start,
+        )
+        validation.check_trials(trials)
+        return trials
+
+    return sample
+
+
+def _reachable(plant: Any, trials) -> np.ndarray:
+    """Per-trial: can the reset IK close the chain (the MJX plant; always True otherwise)."""
+    if not hasattr(plant, "solve_ik"):
+        return np.ones(jax.tree_util.tree_leaves(trials)[0].shape[0], bool)
+    _, res = jax.vmap(plant.solve_ik)(trials)
+    return np.asarray(res) <= REACH_TOL
+
+
+def chunk_compute(plant, gains, scenario, settings: dict, progress=None):
+    """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk."""
+    horizon = horizon_of(settings)
+    seg = runner.Segmented(plant, horizon, settings["segment"], scenario, reduce=_reduce)
+    chunk = settings["chunk"]
+    devices = jax.devices()
+    mesh = runner.trial_mesh(devices) if len(devices) > 1 else None
+    angles = tuple(q for q in stats.estimated(scenario) if q != "pc_error")
+    at = min(round(settings["report_s"] * settings["record_hz"]), seg.n_rec - 1)
+
+    def compute(trials, n):
+        trials = jax.device_get(trials)
+        idx = np.minimum(np.arange(chunk), n - 1)  # pad to the chunk: one shape, one compile
+        block = jax.tree_util.tree_map(lambda x: x[idx], trials)
+        block = runner.shard_trials(block, mesh) if mesh is not None else block
+        red = stats.TrialReducer(
+            n, seg.n_rec, settings["record_hz"], at, angles, settings["store_every"]
+        )
+        for start, k, out, finite in seg.segments(gains, block):
+            out, finite = jax.device_get((out, finite))
+            red.add(start, {f: v[:n] for f, v in out.items()}, finite[:n])
+            if progress is not None:
+                progress.advance(n, k)
+        res = red.result()
+        res["reachable"] = _reachable(plant, trials)
+        return res
+
+    return compute, seg
+
+
+def _chunk_dir(out: Path, name: str) -> Path:
+    return out / "chunks" / name
+
+
+def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
+    """Run (or resume) a study into ``out`` and write its summary.
+
+    Args:
+      out: the study's directory.
+      settings: from `settings_for`; a ``chunk`` of None is chosen by
+        `auto_chunk` (or adopted from a study already in ``out``).
+      plant, ranges: the plant and its trial ranges (`jaxident.cli.make_plant`).
+      progress_factory: ``f(total_trials, n_periods, steps_per_period, done)``
+        returning a `jaxident.progress.Progress`, or None for none.
+
+    Returns:
+      The summary (also written to ``out/summary.json``).
+    """
+    out = Path(out)
+    settings = prepare(out, settings)
+    gains = gains_of(settings)
+    validation.check_gains(gains)
+    horizon = horizon_of(settings)
+    scenarios = [get_scenario(n) for n in settings["scenarios"]]
+    if settings["chunk"] is None:
+        sc = scenarios[0]
+        seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
+        probe = sampler(plant, ranges, settings, sc)(0, PROBE_TRIALS)
+        n_store = 3 * (settings["samples"] // settings["store_every"] + 1) + 32
+        chunk, info = auto_chunk(settings["plant"], seg, gains, probe, n_store)
+        settings = {**settings, "chunk": chunk}
+        print(
+            f"--chunk auto: {chunk} trials ({info['bytes_per_trial']:.3g} B a trial, "
+            f"{info['fit']:.3g} would fit, cap {info['cap']})",
+            flush=True,
+        )
+    elif settings["chunk"] % len(jax.devices()):
+        raise ValueError(f"--chunk must be a multiple of the {len(jax.devices())} devices")
+    out.mkdir(parents=True, exist_ok=True)
+    if not (out / SETTINGS).exists():
+        _write_json(out / SETTINGS, settings)
+
+    n, chunk = settings["trials"], settings["chunk"]
+    done = 0
+    for sc in scenarios:
+        idx = _chunk_dir(out, sc.name) / "index.json"
+        if idx.exists():
+            starts = json.loads(idx.read_text())["chunks"]
+            done += sum(min(chunk, n - int(s)) for s in starts)
+    n_rec, per = horizon.layout(plant.dt)
+    progress = None
+    if progress_factory is not None:
+        progress = progress_factory(n * len(scenarios), n_rec, per, done)
+    try:
+        for sc in scenarios:
+            compute, _ = chunk_compute(plant, gains, sc, settings, progress)
+            label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
+            runner.run_chunked(
+                plant,
+                gains,
+                sc,
+                horizon,
+                _chunk_dir(out, sc.name),
+                n,
+                chunk,
+                sampler(plant, ranges, settings, sc),
+                progress=label,
+                compute=compute,
+                settings={"segment": settings["segment"], "seed": settings["seed"]},
+            )
+    finally:
+        if progress is not None:
+            progress.close()
+    return summarize(out)
+
+
+def record_timing(out, wall_s: float) -> None:
+    """Append this invocation's wall time to ``out/timing.json`` (kept out of the summary)."""
+    path = Path(out) / "timing.json"
+    runs = json.loads(path.read_text())["runs"] if path.exists() else []
+    _write_json(path, {"runs": [*runs, {"wall_s": float(wall_s)}]})
+
+
+def load_results(out, name: str, series: bool = False) -> dict[str, np.ndarray]:
+    """One scenario's per-trial results, in trial order (``series_*`` only if asked)."""
+    d = _chunk_dir(Path(out), name)
+    index = json.loads((d / "index.json").read_text())
+    parts = []
+    for s in sorted(index["chunks"], key=int):
+        with np.load(d / index["chunks"][s]) as z:
+            keys = [k for k in z.files if k != "wall_s" and (series or not k.startswith("series"))]
+            parts.append({k: z[k] for k in keys})
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+
+def summarize(out) -> dict:
+    """Write ``summary.json``, ``summary.md``, the CDF and band figures of a finished study."""
+    out = Path(out)
+    settings = load_settings(out)
+    summary = {"settings": settings, "scenarios": {}}
+    finals, missing = {}, []
+    for name in settings["scenarios"]:
+        sc = get_scenario(name)
+        res = load_results(out, name)
+        if res["trial_index"].size != settings["trials"]:
+            missing.append(name)
+            continue
+        ok = res["reachable"]
+        use = {k: v[ok] for k, v in res.items()}
+        s = stats.summarize(use, sc, settings["seed"], use["trial_index"])
+        s["unreachable_trials"] = [int(i) for i in res["trial_index"][~ok]]
+        summary["scenarios"][name] = s
+        fin = use["finite"]
+        finals[name] = {q: use[f"{q}_at_report"][fin] for q in stats.estimated(sc)}
+    if missing:
+        raise ValueError(f"{out}: scenarios {missing} are not finished; rerun the study")
+    _write_json(out / "summary.json", summary)
+    (out / "summary.md").write_text(markdown(summary))
+    report.plot_cdf(out / "cdf.png", finals, settings["report_s"])
+    for name in settings["scenarios"]:
+        plot_study_bands(out, name, settings)
+    return summary
+
+
+def plot_study_bands(out: Path, name: str, settings: dict) -> None:
+    """The stored error series of a scenario as 5–50–95 % bands (all trials if ≤ 100)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sc = get_scenario(name)
+    res = load_results(out, name, series=True)
+    keep = res["finite"] & res["reachable"]
+    qs = stats.estimated(sc)
+    t = np.arange(res[f"series_{qs[0]}"].shape[1]) * settings["store_every"] / settings["record_hz"]
+    fig, axes = plt.subplots(len(qs), 1, figsize=(6, 2.2 * len(qs)), sharex=True, squeeze=False)
+    for ax, q in zip(axes[:, 0], qs, strict=True):
+        y = res[f"series_{q}"][keep]
+        if y.shape[0] > report.BAND_ABOVE:
+            report.plot_bands(ax, t, y)
+        elif y.shape[0]:
+            ax.plot(t, y.T, color="0.7", lw=0.6)
+            ax.plot(t, y.mean(0), color="k", lw=1.5)
+        ax.set_ylabel(report._NAMES[q])
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[-1, 0].set_xlabel("time [s]")
+    axes[0, 0].set_title(f"{name}: {int(keep.sum())} finite trials")
+    fig.tight_layout()
+    fig.savefig(out / f"{name}_bands.png", dpi=120)
+    plt.close(fig)
+
+
+def _row(d: dict | None) -> str:
+    if d is None:
+        return "| — | — | — | — | — | — | — |"
+    return (
+        "| "
+        + " | ".join(f"{d[k]:.4g}" for k in ("mean", "std", "p5", "p50", "p95", "p99", "max"))
+        + " |"
+    )
+
+
+def markdown(summary: dict) -> str:
+    """summary.md: the distribution tables of a study."""
+    st = summary["settings"]
+    at = st["report_s"]
+    lines = [
+        f"# jaxident study — plant `{st['plant']}`",
+        "",
+        f"{st['trials']} trials per scenario, seed {st['seed']}, {st['horizon_s']:g} s at "
+        f"{st['control_hz']:g} Hz, chunk {st['chunk']}, initial error {st['initial_error']:g} "
+        f"rad. Statistics over the finite trials; radians, metres, newtons.",
+        "",
+        f"## Errors at {at:g} s",
+        "",
+        "| scenario | error | mean | std | p5 | p50 | p95 | p99 | max | worse than start |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary["scenarios"].items():
+        for q, d in s["errors"].items():
+            w = s["worse_than_start"][q]
+            lines.append(
+                f"| {name} | {report._NAMES[q]} {_row(d['at_report'])} "
+                f"{'—' if w is None else f'{w:.4f}'} |"
+            )
+    lines += [
+        "",
+        "## Convergence, peaks, failures",
+        "",
+        "Convergence: the first time from which the estimated angles stay below "
+        f"{stats.CONVERGED_THETA} rad and ‖p_c − p̂_c‖ below {stats.CONVERGED_PC} m.",
+        "",
+        "| scenario | quantity | mean | std | p5 | p50 | p95 | p99 | max |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, s in summary["scenarios"].items():
+        lines.append(f"| {name} | convergence time [s] {_row(s['convergence']['time_s'])}")
+        lines.append(f"| {name} | peak force [N] {_row(s['peak_force_N'])}")
+        lines.append(f"| {name} | peak joint speed [rad/s] {_row(s['peak_qdot_rad_s'])}")
+    lines += [
+        "",
+        "| scenario | finite | never converged | non-finite trials | joint-limit trials "
+        "| min margin |",
+        "|---|---|---|---|---|---|",
+    ]
+    show = lambda idx: (
+        "none" if not idx else ", ".join(map(str, idx[:20])) + (" …" if len(idx) > 20 else "")
+    )
+    for name, s in summary["scenarios"].items():
+        never = s["convergence"]["fraction_never"]
+        mm = s["min_margin"]
+        lines.append(
+            f"| {name} | {s['n_finite']}/{s['n_trials']} | "
+            f"{'—' if never is None else f'{never:.4f}'} | {show(s['nonfinite_trials'])} | "
+            f"{show(s['joint_limit_trials'])} | {'—' if mm is None else f'{mm:.3f}'} |"
+        )
+    lines += ["", f"## The {stats.N_WORST} worst trials (seed, index: value)", ""]
+    for name, s in summary["scenarios"].items():
+        for key, rows in s["worst"].items():
+            cells = ", ".join(f"({r['seed']}, {r['index']}: {r['value']:.4g})" for r in rows)
+            lines.append(f"- {name}, {key}: {cells}")
+    lines += [
+        "",
+        "Replay one: `jaxident replay DIR --scenario NAME --trial INDEX`.",
+    ]
+    return "\n".join(lines) + "\n"

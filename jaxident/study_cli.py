@@ -1,0 +1,188 @@
+"""Command line of ``jaxident study`` and ``jaxident replay``.
+
+``add_parser(subparsers)`` adds both subcommands; ``main(args)`` runs the one
+parsed. The library side is `jaxident.study` and `jaxident.replay`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from jaxident.argtypes import positive_float, positive_int
+
+DEFAULT_SCENARIOS = "translational,rotational,simultaneous"
+
+
+def chunk_arg(s: str) -> int | None:
+    """``auto`` (None) or a positive number of trials."""
+    if s == "auto":
+        return None
+    try:
+        return positive_int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be 'auto' or a positive integer, got {s}") from None
+
+
+def add_parser(sub) -> None:
+    """Add ``study`` and ``replay`` to the ``jaxident`` subparsers."""
+    s = sub.add_parser(
+        "study",
+        help="a Monte-Carlo study streamed to disk, with progress, resume and distributions",
+        description="Run N randomized trials per scenario in chunks streamed to --out, "
+        "resumable after a kill (rerun the same command), and write summary.json, "
+        "summary.md, cdf.png and one band figure per scenario.",
+    )
+    s.add_argument("--plant", choices=["analytic", "mjx"], default="analytic")
+    s.add_argument(
+        "--robot",
+        default=None,
+        help="robot model for the mjx plant (not available yet: the built-in dual arm)",
+    )
+    s.add_argument(
+        "--scenarios", default=DEFAULT_SCENARIOS, help="comma-separated (default: %(default)s)"
+    )
+    s.add_argument(
+        "--trials", type=positive_int, default=1000, help="trials per scenario (default: 1000)"
+    )
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument(
+        "--horizon", type=positive_float, default=30.0, help="simulated seconds (default: 30)"
+    )
+    s.add_argument("--initial-error", type=float, default=0.15, help="rad (default: 0.15)")
+    s.add_argument("--control-hz", type=positive_float, default=None)
+    s.add_argument("--sensors", type=int, choices=[1, 2], default=1)
+    s.add_argument(
+        "--gains", type=Path, default=None, help="JSON file of gains (default: the paper's)"
+    )
+    s.add_argument("--out", type=Path, required=True, help="the study's directory")
+    s.add_argument(
+        "--chunk",
+        type=chunk_arg,
+        default=None,
+        help="trials per device call: 'auto' (default; from XLA's memory analysis, capped per "
+        "plant and backend) or N; recorded, and a resumed run reuses it",
+    )
+    s.add_argument(
+        "--segment-s",
+        type=positive_float,
+        default=1.0,
+        help="simulated seconds per device call within a chunk (progress granularity; default: 1)",
+    )
+    s.add_argument("--report-time", type=positive_float, default=25.0, help="seconds (default: 25)")
+    s.add_argument(
+        "--progress",
+        choices=["auto", "bar", "lines", "none"],
+        default="auto",
+        help="a redrawn bar on a terminal, one line per chunk otherwise (default: auto)",
+    )
+
+    r = sub.add_parser(
+        "replay",
+        help="rerun one trial of a study alone at the full control rate",
+        description="Rerun one trial of a study (as a batch of one, every control step "
+        "recorded) and write DIR/replay/NAME.npz and NAME.png.",
+    )
+    r.add_argument("dir", type=Path, help="the study's directory")
+    r.add_argument("--scenario", default=None, help="needed if the study ran several")
+    r.add_argument("--trial", "--index", dest="index", type=int, required=True)
+    r.add_argument("--seed", type=int, default=None, help="default: the study's seed")
+    r.add_argument("--record-hz", type=positive_float, default=None)
+
+
+def progress_factory(mode: str):
+    """A `Progress` factory for ``study.run`` (None for ``none``)."""
+    if mode == "none":
+        return None
+    from jaxident.progress import Progress
+
+    tty = {"auto": None, "bar": True, "lines": False}[mode]
+    return lambda total, n_rec, per, done: Progress(
+        total, n_rec, per, desc="study", tty=tty, done_trials=done
+    )
+
+
+def reproduce_progress(total_trials: int, horizon, dt: float):
+    """The progress display of ``reproduce``: ``.runner_kwargs`` go to `runner.run_scenarios`.
+
+    The horizon runs in segments of 1 simulated second (`runner.Segmented`),
+    so the display moves during the one long call.
+    """
+    from jaxident.progress import Progress
+
+    n_rec, per = horizon.layout(dt)
+    p = Progress(total_trials, n_rec, per, desc="reproduce")
+    p.runner_kwargs = {"segment": max(1, round(horizon.record_hz)), "progress": p}
+    return p
+
+
+def run_study(args) -> int:
+    from jaxident import study
+    from jaxident.cli import enable_compilation_cache, load_gains, make_plant
+
+    if args.robot is not None:
+        raise ValueError("--robot is not available yet; leave it out (the built-in dual arm)")
+    enable_compilation_cache()
+    plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
+    names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+    if not names:
+        raise ValueError("--scenarios is empty")
+    settings = study.settings_for(
+        plant=args.plant,
+        scenarios=names,
+        trials=args.trials,
+        seed=args.seed,
+        horizon_s=args.horizon,
+        initial_error=args.initial_error,
+        gains=load_gains(args.gains),
+        dt=plant.dt,
+        sensors=args.sensors,
+        chunk=args.chunk,
+        segment_s=args.segment_s,
+        report_s=min(args.report_time, args.horizon),
+        robot=args.robot,
+    )
+    t0 = time.perf_counter()
+    summary = study.run(args.out, settings, plant, ranges, progress_factory(args.progress))
+    wall = time.perf_counter() - t0
+    study.record_timing(args.out, wall)
+    print(f"done in {wall:.1f} s; wrote {args.out}/summary.json, summary.md, cdf.png")
+    bad = {
+        n: s["nonfinite_trials"] for n, s in summary["scenarios"].items() if s["nonfinite_trials"]
+    }
+    for n, idx in bad.items():
+        print(f"  WARNING: {n}: {len(idx)} non-finite trial(s): {idx[:20]}", file=sys.stderr)
+    return 0 if not bad else 1
+
+
+def run_replay(args) -> int:
+    from jaxident import replay, study
+    from jaxident.cli import enable_compilation_cache, make_plant
+
+    enable_compilation_cache()
+    st = study.load_settings(args.dir)
+    plant, ranges = make_plant(st["plant"], st["control_hz"], st["sensors"])
+    got = replay.replay(
+        args.dir, plant, ranges, args.scenario, args.index, args.seed, args.record_hz
+    )
+    tr = got["trace"]
+    print(f"wrote {got['npz']} and {got['png']} ({tr['time'].shape[0]} samples)")
+    print(
+        f"  final θ_t {tr['theta_t'][-1]:.4g}  θ_k {tr['theta_k'][-1]:.4g}  "
+        f"‖p_c − p̂_c‖ {tr['pc_error'][-1]:.4g}  peak force {tr['force_peak'].max():.4g} N  "
+        f"peak |q̇| {tr['qdot_peak'].max():.4g} rad/s  min margin {tr['limit_margin'].min():.3g}"
+    )
+    row = got["study"]
+    if row is not None:
+        print(
+            f"  study:   θ_t {row['theta_t_final']:.4g}  θ_k {row['theta_k_final']:.4g}  "
+            f"‖p_c − p̂_c‖ {row['pc_error_final']:.4g}  peak force {row['peak_force']:.4g} N"
+        )
+    return 0 if got["finite"] else 1
+
+
+def main(args) -> int:
+    """Run the parsed ``study`` or ``replay`` command."""
+    return run_study(args) if args.command == "study" else run_replay(args)
