@@ -39,8 +39,11 @@ def replay(
       record_hz: recording rate (default: the control rate, every step).
 
     Returns:
-      ``{"trace": {field: array}, "finite", "npz", "png", "study": row or None}``
-      where ``study`` holds the study's stored per-trial results for this trial.
+      ``{"trace": {field: array}, "finite", "npz", "png", "study", "stride"}``:
+      ``study`` holds the study's stored per-trial results for this trial
+      (None for another seed), ``stride`` the replay samples per study
+      sample (None if the rates are not multiples), so that replay sample
+      ``j * stride`` is the state of the study's sample ``j``.
     """
     out = Path(out)
     st = study.load_settings(out)
@@ -76,7 +79,16 @@ def replay(
                 row = {k: v[hit[0]] for k, v in res.items()}
         except (OSError, KeyError, ValueError):
             row = None
-    return {"trace": arrays, "finite": bool(finite[0]), "npz": npz, "png": png, "study": row}
+    ratio = rate / st["record_hz"]
+    stride = round(ratio) if abs(ratio - round(ratio)) < 1e-9 else None
+    return {
+        "trace": arrays,
+        "finite": bool(finite[0]),
+        "npz": npz,
+        "png": png,
+        "study": row,
+        "stride": stride,
+    }
 
 
 def plot_trial(path: Path, scenario, tr: dict, title: str = "") -> None:

@@ -174,12 +174,13 @@ def run_replay(args) -> int:
         f"‖p_c − p̂_c‖ {tr['pc_error'][-1]:.4g}  peak force {tr['force_peak'].max():.4g} N  "
         f"peak |q̇| {tr['qdot_peak'].max():.4g} rad/s  min margin {tr['limit_margin'].min():.3g}"
     )
-    row = got["study"]
-    if row is not None:
-        print(
-            f"  study:   θ_t {row['theta_t_final']:.4g}  θ_k {row['theta_k_final']:.4g}  "
-            f"‖p_c − p̂_c‖ {row['pc_error_final']:.4g}  peak force {row['peak_force']:.4g} N"
-        )
+    row, stride = got["study"], got["stride"]
+    if row is not None and stride is not None:
+        j = (st["samples"] - 1) * stride  # the study's last sample
+        print(f"  at t = {tr['time'][j]:.3f} s, replay vs study:")
+        for q in ("theta_t", "theta_k", "pc_error"):
+            print(f"    {q:9s} {tr[q][j]:.6g}  {row[q + '_final']:.6g}")
+        print(f"    peak force {tr['force_peak'].max():.6g}  {row['peak_force']:.6g} N")
     return 0 if got["finite"] else 1
 
 

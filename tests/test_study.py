@@ -1,0 +1,259 @@
+"""`jaxident study` and `replay`: segmented rollouts, reductions, kill and resume, replay, tails."""
+
+import io
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import jaxident as ji
+from jaxident import report, runner, stats, study
+from jaxident.plants.analytic import AnalyticPlant
+from jaxident.progress import Progress
+
+_REPO = Path(__file__).resolve().parents[1]
+_PLANT = AnalyticPlant()
+
+# The replay is a batch of one recorded every control step, the study a
+# padded chunk recorded every 10: another program, float32 rounding over
+# 1000 steps (as tests/test_runner.py's MIXED_ATOL for another batch shape).
+REPLAY_ATOL = 1e-5  # rad, m
+REPLAY_FORCE_ATOL = 2e-3  # N: the stiff constraint springs turn 1e-7 m into 5e-4 N
+
+
+def test_segmented_rollout_equals_one_scan_bit_for_bit():
+    """Seven periods a call (not a divisor of 50), the carry back each time: the same bits."""
+    sc, h = ji.get_scenario("simultaneous"), ji.Horizon(0.5)
+    trials = ji.sample_trials(3, 4)
+    whole, f1, _ = runner.run(_PLANT, ji.paper_gains(), trials, sc, h, chunk=4)
+    calls = []
+
+    class Counter:
+        def advance(self, n, k):
+            calls.append((n, k))
+
+    seg, f2, _ = runner.run(
+        _PLANT, ji.paper_gains(), trials, sc, h, chunk=4, segment=7, progress=Counter()
+    )
+    assert calls == [(4, 7)] * 7 + [(4, 1)]
+    for field in whole._fields:
+        np.testing.assert_array_equal(getattr(seg, field), getattr(whole, field), err_msg=field)
+    np.testing.assert_array_equal(f1, f2)
+
+
+def _reference(trace, angles, at):
+    """The reductions written directly from their definitions, over the whole trace."""
+    n, m = trace["theta_t"].shape
+    conv = np.full(n, np.nan)
+    for i in range(n):
+        ok = trace["pc_error"][i] < stats.CONVERGED_PC
+        for q in angles:
+            ok &= trace[q][i] < stats.CONVERGED_THETA
+        for j in range(m):
+            if ok[j:].all():
+                conv[i] = j / 100.0
+                break
+    return {
+        "converge_s": conv,
+        "peak_force": trace["force_peak"].max(1),
+        "min_margin": trace["limit_margin"].min(1),
+        "theta_k_at_report": trace["theta_k"][:, at],
+        "theta_k_final": trace["theta_k"][:, -1],
+        "series_theta_k": trace["theta_k"][:, ::4],
+    }
+
+
+def test_reducer_in_segments_matches_definitions():
+    rng = np.random.default_rng(0)
+    n, m = 6, 37
+    decay = np.exp(-np.linspace(0, 4, m))
+    trace = {f: rng.uniform(0, 1, (n, m)).astype(np.float32) for f in stats.FIELDS}
+    trace["theta_k"] = (0.2 * decay * rng.uniform(0.2, 1.5, (n, 1))).astype(np.float32)
+    trace["pc_error"] = (0.1 * decay * rng.uniform(0.2, 1.5, (n, 1))).astype(np.float32)
+    trace["theta_k"][2, 30] = 0.3  # a late excursion: converges only after it
+    trace["theta_k"][3, -1] = 1.0  # never converged
+    trace["theta_k"][4] = 0.0  # converged from the start
+    trace["pc_error"][4] = 0.0
+    red = stats.TrialReducer(n, m, 100.0, 25, ("theta_k",), store_every=4)
+    for start in range(0, m, 5):  # segments of 5 (last one 2) with the store stride 4
+        red.add(start, {f: v[:, start : start + 5] for f, v in trace.items()})
+    got = red.result()
+    ref = _reference(trace, ("theta_k",), 25)
+    for key, want in ref.items():
+        np.testing.assert_allclose(got[key], want, rtol=0, atol=1e-6, err_msg=key)
+    assert np.isnan(got["converge_s"][3]) and got["converge_s"][4] == 0.0
+    assert got["converge_s"][2] == pytest.approx(0.31)
+
+
+def test_distribution_and_worst_trials():
+    x = np.arange(1, 101, dtype=float)
+    x[7] = np.nan
+    d = stats.distribution(x)
+    ref = x[np.isfinite(x)]
+    assert d["n"] == 99 and d["max"] == 100.0
+    assert d["p99"] == pytest.approx(np.percentile(ref, 99))
+    assert d["std"] == pytest.approx(ref.std())
+    w = stats.worst(x, np.arange(100) + 1000, 5, np.isfinite(x), n=3)
+    assert [r["index"] for r in w] == [1099, 1098, 1097] and w[0]["seed"] == 5
+
+
+def test_reproduce_summary_keeps_keys_and_adds_tails(tmp_path):
+    """A synthetic trace: the tails against NumPy, the old keys unchanged, a tail table."""
+    rng = np.random.default_rng(1)
+    n, m = 5, 30
+    shape = {"t_hat": (3,), "k_hat": (3,), "p_hat": (3,), "f": (1, 3), "tau": (1, 3)}
+    arrays = {
+        f: rng.uniform(0.01, 0.2, (n, m) + shape.get(f, ())).astype(np.float32)
+        for f in ji.Trace._fields
+    }
+    arrays["time"] = np.tile(np.arange(m, dtype=np.float32) / 100.0, (n, 1))
+    arrays["limit_margin"][:] = 0.5
+    arrays["limit_margin"][3, 10] = 0.0  # trial 3 touches a limit
+    arrays["theta_k"][1, -1] = 10.0  # trial 1 ends worse than it started
+    trace = ji.Trace(**arrays)
+    finite = np.array([True, True, True, True, False])
+    sc = ji.get_scenario("rotational")
+    s = report.scenario_summary(sc, trace, finite, 1.0)
+    for key in ("theta_t", "theta_k", "pc_error", "all_finite", "joint_limits", "wall_s"):
+        assert key in s
+    t = s["tails"]
+    at = report.report_index(trace)
+    v = arrays["theta_k"][:4, at]
+    assert t["errors_at_report"]["theta_k"]["p99"] == pytest.approx(np.percentile(v, 99))
+    assert t["errors_at_report"]["theta_k"]["max"] == pytest.approx(v.max())
+    assert t["worse_than_start"]["theta_k"] == pytest.approx(
+        np.mean(arrays["theta_k"][:4, -1] > arrays["theta_k"][:4, 0])
+    )
+    assert t["nonfinite_trials"] == [4] and t["joint_limit_trials"] == [3]
+    peaks = arrays["force_peak"][:4].max(1)
+    assert t["peak_force_N"]["p95"] == pytest.approx(np.percentile(peaks, 95))
+    header = {"plant": "analytic", "trials": n, "seed": 0, "horizon_s": 0.3, "control_hz": 1e3}
+    report.write_summary_json(tmp_path / "s.json", header, {"rotational": s})
+    md = report.summary_markdown(header, {"rotational": s}, {})
+    assert "## Tails" in md and "| rotational | θ_k |" in md
+
+
+def test_progress_prints_one_line_per_chunk_without_a_terminal():
+    out = io.StringIO()
+    p = Progress(8, 10, 10, desc="study", stream=out)
+    assert not p.tty
+    for _ in range(2):
+        for _ in range(5):
+            p.advance(4, 2)  # 4 trials, 2 of their 10 periods
+        p.chunk_done("rotational")
+    p.close()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("study rotational: 4/8 trials")
+    assert lines[1].startswith("study rotational: 8/8 trials") and "steps/s" in lines[1]
+
+
+def _settings(**kw):
+    base = dict(
+        plant="analytic",
+        scenarios=["rotational"],
+        trials=5,
+        seed=2,
+        horizon_s=0.5,
+        initial_error=0.15,
+        gains=ji.paper_gains(),
+        dt=_PLANT.dt,
+        sensors=1,
+        chunk=2,
+        segment_s=0.2,
+        report_s=0.4,
+    )
+    return study.settings_for(**{**base, **kw})
+
+
+def test_other_settings_are_refused_naming_them(tmp_path):
+    s = _settings()
+    (tmp_path / study.SETTINGS).write_text(json.dumps(s))
+    assert study.prepare(tmp_path, _settings(chunk=None))["chunk"] == 2  # auto adopts it
+    with pytest.raises(ValueError, match=r"other settings \(chunk: 2 → 3; seed: 2 → 4\)"):
+        study.prepare(tmp_path, _settings(chunk=3, seed=4))
+    with pytest.raises(ValueError, match=r"gains: \(gains\)"):
+        study.prepare(tmp_path, _settings(gains=ji.paper_gains()._replace(gamma_k=50.0)))
+
+
+def test_auto_chunk_from_memory_analysis_is_capped():
+    sc, h = ji.get_scenario("rotational"), ji.Horizon(0.5)
+    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
+    bpt = seg.bytes_per_trial(ji.paper_gains(), ji.sample_trials(0, 4))
+    # At least the carry in and out and the 20 samples of the reduced fields.
+    assert bpt > 4 * len(stats.FIELDS) * 20
+    chunk, info = study.auto_chunk("analytic", seg, ji.paper_gains(), ji.sample_trials(0, 4), 100)
+    assert chunk == min(info["cap"], int(info["fit"])) and 0 < chunk <= 1024
+
+
+def _study_cmd(out):
+    return [
+        sys.executable, "-m", "jaxident.cli", "study", "--scenarios", "rotational,translational",
+        "--trials", "6", "--chunk", "2", "--horizon", "1", "--segment-s", "0.1",
+        "--report-time", "0.8", "--seed", "5", "--out", str(out),
+    ]  # fmt: skip
+
+
+def _env():
+    env = dict(os.environ, PYTHONPATH=str(_REPO), JAX_PLATFORMS="cpu")
+    env.setdefault("JAXIDENT_CACHE_DIR", str(_REPO / ".jax_cache"))
+    return env
+
+
+def test_killed_study_resumes_to_the_same_summary_bit_for_bit(tmp_path):
+    """A real process, a real SIGKILL once some chunks are on disk, the same command again."""
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    done = subprocess.run(_study_cmd(full), env=_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    proc = subprocess.Popen(_study_cmd(cut), env=_env(), stderr=subprocess.PIPE, text=True)
+    chunks = cut / "chunks" / "rotational"
+    t0 = time.time()
+    while len(list(chunks.glob("chunk_*.npz"))) < 2 and time.time() - t0 < 300:
+        assert proc.poll() is None, proc.stderr.read()[-3000:]
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (cut / "summary.json").exists()
+    kept = list((cut / "chunks").glob("*/chunk_*.npz"))
+    assert 2 <= len(kept) < 6  # of 2 scenarios × 3 chunks
+    again = subprocess.run(_study_cmd(cut), env=_env(), capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert (cut / "summary.json").read_bytes() == (full / "summary.json").read_bytes()
+    # Not a tty: one line per chunk, and the resumed run starts from what was kept.
+    lines = [x for x in again.stderr.splitlines() if x.startswith("study ")]
+    assert lines and lines[-1].startswith("study translational: 12/12 trials")
+    # Another seed into the same directory is refused, naming it.
+    other = subprocess.run(
+        [*_study_cmd(cut)[:-4], "--seed", "6", "--out", str(cut)],
+        env=_env(),
+        capture_output=True,
+        text=True,
+    )
+    assert other.returncode == 2 and "seed: 5 → 6" in other.stderr, other.stderr[-2000:]
+
+
+def test_replay_equals_the_study_trial(tmp_path):
+    from jaxident import replay
+
+    s = _settings()
+    summary = study.run(tmp_path, s, _PLANT, ji.TrialRanges())
+    assert summary["scenarios"]["rotational"]["n_trials"] == 5
+    got = replay.replay(tmp_path, _PLANT, ji.TrialRanges(), None, 3)
+    row, tr, k = got["study"], got["trace"], got["stride"]
+    assert k == 10 and tr["time"].shape == (500,) and got["png"].stat().st_size > 0
+    assert np.load(got["npz"])["theta_k"].shape == (500,)
+    last = (s["samples"] - 1) * k
+    for q in ("theta_t", "theta_k", "pc_error"):
+        np.testing.assert_allclose(tr[q][last], row[f"{q}_final"], rtol=0, atol=REPLAY_ATOL)
+        np.testing.assert_allclose(
+            tr[q][::k][:: s["store_every"]], row[f"series_{q}"], 0, REPLAY_ATOL
+        )
+    np.testing.assert_allclose(tr["force_peak"].max(), row["peak_force"], 0, REPLAY_FORCE_ATOL)
+    assert row["finite"] and got["finite"]
