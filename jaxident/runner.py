@@ -279,29 +279,23 @@ class Segmented:
                 progress.advance(n, k)
         return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *outs), flags
 
-    def bytes_per_trial(self, gains: Gains, trials: TrialParams, data=None) -> float:
-        """Device memory per trial of one segment call, from XLA's memory analysis.
+    def memory_bytes(self, gains: Gains, trial: TrialParams, batch: int, data=None) -> int:
+        """Device memory of one segment call at ``batch`` trials, from XLA's memory analysis.
 
-        Compiles the segment call at the batch of ``trials`` and at twice it
-        (arguments, outputs and temporaries; ``memory_analysis`` of the
-        compiled executable) and returns the slope, so fixed costs do not
-        count per trial.
+        Lowers and compiles the segment call for ``batch`` copies of the
+        shapes of ``trial`` (a batch of one; nothing runs) and adds the
+        arguments, outputs and temporaries of ``memory_analysis()``. With the
+        persistent compilation cache on, the later call at that batch loads
+        this compilation instead of compiling again.
         """
-        sizes = []
-        for reps in (1, 2):
-            tr = jax.tree_util.tree_map(lambda x, r=reps: np.concatenate([x] * r), trials)
-            dd = (
-                None
-                if data is None
-                else jax.tree_util.tree_map(lambda x, r=reps: np.concatenate([x] * r), data)
-            )
-            carry = jax.eval_shape(self.init_fn(), tr)
-            m = self.advance_fn(self.segment).lower(gains, carry, dd).compile().memory_analysis()
-            if m is None:
-                raise ValueError("this backend gives no memory analysis: pass --chunk N")
-            sizes.append(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
-        n = jax.tree_util.tree_leaves(trials)[0].shape[0]
-        return max(sizes[1] - sizes[0], 1) / n
+        grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
+        trials = jax.tree_util.tree_map(grow, jax.device_get(trial))
+        dd = None if data is None else jax.tree_util.tree_map(grow, jax.device_get(data))
+        carry = jax.eval_shape(self.init_fn(), trials)
+        m = self.advance_fn(self.segment).lower(gains, carry, dd).compile().memory_analysis()
+        if m is None:
+            raise ValueError("this backend gives no memory analysis: pass --chunk N")
+        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
 
 
 def run_chunked(

@@ -51,8 +51,6 @@ DEFAULT_CAP = 1024
 # segment call (arguments, outputs, temporaries), not the reset, the
 # allocator's fragmentation or the host's copies of the outputs.
 MEMORY_SAFETY = 0.5
-# The probe batch compiled for the memory analysis (one extra compilation).
-PROBE_TRIALS = 16
 # Errors kept as series (for the percentile bands) at this rate [Hz].
 STORE_HZ = 10.0
 DEFAULT_SEGMENT_S = 1.0
@@ -180,20 +178,30 @@ def _host_available() -> int:
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
-def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, probe, n_store: int):
+def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_trials: int,
+               n_store: int):  # fmt: skip
     """The largest chunk that fits in ``MEMORY_SAFETY`` of the free memory, up to the cap.
+
+    The candidate is the smaller of the cap (`CHUNK_CAPS`) and the study's
+    trials (rounded up to the devices): XLA's memory analysis of the
+    segment call compiled at that batch (`runner.Segmented.memory_bytes`)
+    gives the bytes per trial, fixed costs included (so it errs large), and
+    the chunk shrinks to what fits.
 
     Args:
       seg: the segmented rollout the study runs.
-      probe: a batch of `PROBE_TRIALS` trials to compile the memory analysis at.
+      trial: one trial (a batch of one), for the shapes.
+      n_trials: the study's trials per scenario.
       n_store: numbers kept on the host per trial (series and reductions).
 
     Returns:
-      (chunk, details for the settings' record).
+      (chunk, details for the log).
     """
     backend = _backend()
     n_dev = len(jax.devices())
-    device_bpt = seg.bytes_per_trial(gains, probe)
+    cap = CHUNK_CAPS.get((plant_name, backend), DEFAULT_CAP)
+    want = min(cap, -(-n_trials // n_dev) * n_dev)
+    device_bpt = seg.memory_bytes(gains, trial, want) / want
     host_bpt = 4 * (len(stats.FIELDS) * seg.segment + n_store)
     host = _host_available()
     if backend == "cpu":
@@ -206,16 +214,14 @@ def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, probe, n_st
                 free.append(m["bytes_limit"] - m.get("bytes_in_use", 0))
         dev_fit = MEMORY_SAFETY * min(free) * n_dev / device_bpt if free else float("inf")
         fit = min(dev_fit, MEMORY_SAFETY * host / host_bpt)
-    cap = CHUNK_CAPS.get((plant_name, backend), DEFAULT_CAP)
-    chunk = int(min(cap, fit))
+    chunk = int(min(want, fit))
     chunk -= chunk % n_dev
     if chunk < n_dev:
         raise ValueError(
             f"not even {n_dev} trial(s) fit the free memory ({device_bpt:.3g} B a trial): "
             "pass a smaller --chunk N or free memory"
         )
-    info = {"bytes_per_trial": float(device_bpt), "fit": float(fit), "cap": cap}
-    return chunk, info
+    return chunk, {"bytes_per_trial": float(device_bpt), "fit": float(fit), "cap": cap}
 
 
 def _reduce(trace):
@@ -307,9 +313,9 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
     if settings["chunk"] is None:
         sc = scenarios[0]
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
-        probe = sampler(plant, ranges, settings, sc)(0, PROBE_TRIALS)
+        one = sampler(plant, ranges, settings, sc)(0, 1)
         n_store = 3 * (settings["samples"] // settings["store_every"] + 1) + 32
-        chunk, info = auto_chunk(settings["plant"], seg, gains, probe, n_store)
+        chunk, info = auto_chunk(settings["plant"], seg, gains, one, settings["trials"], n_store)
         settings = {**settings, "chunk": chunk}
         print(
             f"--chunk auto: {chunk} trials ({info['bytes_per_trial']:.3g} B a trial, "

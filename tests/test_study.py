@@ -185,11 +185,16 @@ def test_other_settings_are_refused_naming_them(tmp_path):
 def test_auto_chunk_from_memory_analysis_is_capped():
     sc, h = ji.get_scenario("rotational"), ji.Horizon(0.5)
     seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
-    bpt = seg.bytes_per_trial(ji.paper_gains(), ji.sample_trials(0, 4))
-    # At least the carry in and out and the 20 samples of the reduced fields.
-    assert bpt > 4 * len(stats.FIELDS) * 20
-    chunk, info = study.auto_chunk("analytic", seg, ji.paper_gains(), ji.sample_trials(0, 4), 100)
-    assert chunk == min(info["cap"], int(info["fit"])) and 0 < chunk <= 1024
+    one = ji.sample_trials(0, 1)
+    small, large = (
+        seg.memory_bytes(ji.paper_gains(), one, 4),
+        seg.memory_bytes(ji.paper_gains(), one, 8),
+    )
+    # Four more trials cost at least their carry in and out and 20 samples of 7 fields.
+    assert large - small > 4 * 4 * len(stats.FIELDS) * 20
+    chunk, info = study.auto_chunk("analytic", seg, ji.paper_gains(), one, 6, 100)
+    assert chunk == 6 and info["cap"] == 1024  # no more than the study's trials
+    assert info["fit"] > 1e4  # a 2-core CPU with a few GB free: memory is not what binds
 
 
 def _study_cmd(out):
