@@ -202,7 +202,7 @@ def reproduce(args) -> int:
         f"on the {args.plant} plant, in one batch ...",
         flush=True,
     )
-    progress = study_cli.reproduce_progress(len(runs) * args.trials, horizon, plant.dt)
+    progress = study_cli.reproduce_progress(len(runs) * args.trials, horizon, args.plant, plant.dt)
     results, wall = runner.run_scenarios(plant, gains, runs, horizon, **progress.runner_kwargs)
     progress.close()
     header["wall_s"] = float(wall)  # the scenarios ran in one batch: one wall time

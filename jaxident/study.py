@@ -53,7 +53,19 @@ DEFAULT_CAP = 1024
 MEMORY_SAFETY = 0.5
 # Errors kept as series (for the percentile bands) at this rate [Hz].
 STORE_HZ = 10.0
-DEFAULT_SEGMENT_S = 1.0
+# Simulated seconds per device call within a chunk: short enough that one
+# call at the capped chunk takes a few seconds (the progress display moves at
+# least every 5 s): analytic 1024 trials × 1 s on the 2-core CPU ≈ 2.5 s,
+# 65 536 on an H100 ≈ 0.4 s; MJX 64 × 0.25 s on the CPU ≈ 1.6 s, 16 384 on an
+# H100 ≈ 1.6 s.
+SEGMENT_S = {"analytic": 1.0, "mjx": 0.25}
+
+
+def default_segment_s(plant: str) -> float:
+    """Simulated seconds per device call for a plant (`SEGMENT_S`, else 0.25)."""
+    return SEGMENT_S.get(plant, 0.25)
+
+
 # Largest IK residual of a reachable trial (`plants.mjx.check_reachable`'s default).
 REACH_TOL = 1e-3
 
@@ -75,7 +87,7 @@ def settings_for(
     dt: float,
     sensors: int,
     chunk: int | None,
-    segment_s: float = DEFAULT_SEGMENT_S,
+    segment_s: float | None = None,
     report_s: float = report.REPORT_TIME_S,
     record_hz: float = 100.0,
     robot: str | None = None,
@@ -85,6 +97,7 @@ def settings_for(
         get_scenario(name)
     horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
     n_rec, _ = horizon.layout(dt)
+    segment_s = default_segment_s(plant) if segment_s is None else segment_s
     segment = max(1, round(segment_s * record_hz))
     store_every = max(1, round(record_hz / STORE_HZ))
     if not 0 < report_s <= horizon_s:

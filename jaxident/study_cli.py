@@ -104,17 +104,19 @@ def progress_factory(mode: str):
     )
 
 
-def reproduce_progress(total_trials: int, horizon, dt: float):
+def reproduce_progress(total_trials: int, horizon, plant: str, dt: float):
     """The progress display of ``reproduce``: ``.runner_kwargs`` go to `runner.run_scenarios`.
 
-    The horizon runs in segments of 1 simulated second (`runner.Segmented`),
+    The horizon runs in segments (`runner.Segmented`, `study.default_segment_s`),
     so the display moves during the one long call.
     """
     from jaxident.progress import Progress
+    from jaxident.study import default_segment_s
 
     n_rec, per = horizon.layout(dt)
     p = Progress(total_trials, n_rec, per, desc="reproduce")
-    p.runner_kwargs = {"segment": max(1, round(horizon.record_hz)), "progress": p}
+    segment = max(1, round(horizon.record_hz * default_segment_s(plant)))
+    p.runner_kwargs = {"segment": segment, "progress": p}
     return p
 
 
