@@ -70,15 +70,7 @@ def replay(
     np.savez(npz, all_finite=finite[0], seed=seed, index=index, **arrays)
     png = rdir / f"{stem}.png"
     plot_trial(png, sc, arrays, title=f"{scenario}, seed {seed}, trial {index}")
-    row = None
-    if seed == st["seed"]:
-        try:
-            res = study.load_results(out, scenario, series=True)
-            hit = np.nonzero(res["trial_index"] == index)[0]
-            if hit.size:
-                row = {k: v[hit[0]] for k, v in res.items()}
-        except (OSError, KeyError, ValueError):
-            row = None
+    row = study_row(out, st, scenario, index) if seed == st["seed"] else None
     ratio = rate / st["record_hz"]
     stride = round(ratio) if abs(ratio - round(ratio)) < 1e-9 else None
     return {
@@ -89,6 +81,21 @@ def replay(
         "study": row,
         "stride": stride,
     }
+
+
+def study_row(out: Path, st: dict, scenario: str, index: int) -> dict | None:
+    """The study's stored results for one trial (from its chunk only), None if not run yet."""
+    import json
+
+    d = out / "chunks" / scenario
+    start = index // st["chunk"] * st["chunk"]
+    try:
+        name = json.loads((d / "index.json").read_text())["chunks"][str(start)]
+        with np.load(d / name) as z:
+            i = int(np.nonzero(z["trial_index"] == index)[0][0])
+            return {k: z[k][i] for k in z.files if k != "wall_s"}
+    except (OSError, KeyError, IndexError):
+        return None
 
 
 def plot_trial(path: Path, scenario, tr: dict, title: str = "") -> None:

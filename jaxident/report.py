@@ -207,19 +207,24 @@ def plot_cdf(path: Path, finals: dict[str, dict[str, np.ndarray]], at_s: float) 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     qs = [q for q in stats.ERRORS if any(q in f for f in finals.values())]
     fig, axes = plt.subplots(1, len(qs), figsize=(4.2 * len(qs), 3.2), squeeze=False)
     for ax, q in zip(axes[0], qs, strict=True):
-        for name, f in finals.items():
+        for i, (name, f) in enumerate(finals.items()):  # one color per scenario throughout
             if q in f and np.size(f[q]):
                 x = np.sort(np.asarray(f[q]))
-                ax.step(x, np.arange(1, x.size + 1) / x.size, where="post", label=name)
+                y = np.arange(1, x.size + 1) / x.size
+                ax.step(x, y, where="post", label=name, color=f"C{i}")
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
         ax.set_xlabel(f"{_NAMES[q]} at {at_s:g} s")
         ax.grid(alpha=0.3, which="both")
     axes[0][0].set_ylabel("fraction of trials ≤ x")
-    axes[0][-1].legend(fontsize=7)
+    for ax in axes[0]:
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

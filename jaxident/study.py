@@ -382,15 +382,24 @@ def record_timing(out, wall_s: float) -> None:
     _write_json(path, {"runs": [*runs, {"wall_s": float(wall_s)}]})
 
 
-def load_results(out, name: str, series: bool = False) -> dict[str, np.ndarray]:
-    """One scenario's per-trial results, in trial order (``series_*`` only if asked)."""
+def load_results(out, name: str, series: bool = False, keys=None) -> dict[str, np.ndarray]:
+    """One scenario's per-trial results, in trial order.
+
+    Args:
+      series: also load the ``series_*`` arrays (the largest part).
+      keys: load only these arrays (overrides ``series``).
+    """
     d = _chunk_dir(Path(out), name)
     index = json.loads((d / "index.json").read_text())
     parts = []
     for s in sorted(index["chunks"], key=int):
         with np.load(d / index["chunks"][s]) as z:
-            keys = [k for k in z.files if k != "wall_s" and (series or not k.startswith("series"))]
-            parts.append({k: z[k] for k in keys})
+            if keys is not None:
+                names = [k for k in keys if k in z.files]
+            else:
+                names = [k for k in z.files if k != "wall_s"]
+                names = [k for k in names if series or not k.startswith("series")]
+            parts.append({k: z[k] for k in names})
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
@@ -431,13 +440,14 @@ def plot_study_bands(out: Path, name: str, settings: dict) -> None:
     import matplotlib.pyplot as plt
 
     sc = get_scenario(name)
-    res = load_results(out, name, series=True)
-    keep = res["finite"] & res["reachable"]
+    flags = load_results(out, name, keys=("finite", "reachable"))
+    keep = flags["finite"] & flags["reachable"]
     qs = stats.estimated(sc)
-    t = np.arange(res[f"series_{qs[0]}"].shape[1]) * settings["store_every"] / settings["record_hz"]
     fig, axes = plt.subplots(len(qs), 1, figsize=(6, 2.2 * len(qs)), sharex=True, squeeze=False)
     for ax, q in zip(axes[:, 0], qs, strict=True):
-        y = res[f"series_{q}"][keep]
+        # One error at a time: the series are the bulk of a study's data.
+        y = load_results(out, name, keys=(f"series_{q}",))[f"series_{q}"][keep]
+        t = np.arange(y.shape[1]) * settings["store_every"] / settings["record_hz"]
         if y.shape[0] > report.BAND_ABOVE:
             report.plot_bands(ax, t, y)
         elif y.shape[0]:
