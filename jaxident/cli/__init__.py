@@ -1,6 +1,7 @@
-"""Command line: ``jaxident reproduce``, ``jaxident tune`` and ``jaxident alpha``.
+"""Command line: ``jaxident reproduce``, ``tune``, ``alpha``, ``study`` and ``replay``.
 
-One module per subcommand (`reproduce`, `tune`, `alpha`), each with
+One module per subcommand (`reproduce`, `tune`, `alpha`, `study` with
+``replay``), each with
 ``add_parser(subparsers)`` and ``run(args)``; `options` holds what they share,
 including the checks of every file a user names. Errors a user can fix (bad
 values, missing or malformed files) print one line and exit with code 2.
@@ -14,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from jaxident.cli import alpha, reproduce, tune
+from jaxident.cli import alpha, reproduce, study, tune
 
 
 class _Parser(argparse.ArgumentParser):
@@ -29,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``jaxident`` parser with every subcommand."""
     p = _Parser(prog="jaxident", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    for module in (reproduce, tune, alpha):
+    for module in (reproduce, tune, alpha, study):
         module.add_parser(sub)
     return p
 

@@ -91,6 +91,7 @@ def run(args) -> int:
     import numpy as np
 
     from jaxident import report, runner, validation
+    from jaxident.cli import study as study_cli
     from jaxident.jaxconfig import enable_compilation_cache
     from jaxident.plants.factory import make_plant
     from jaxident.rollout import Horizon
@@ -126,7 +127,9 @@ def run(args) -> int:
         f"on the {args.plant} plant, in one batch ...",
         flush=True,
     )
-    results, wall = runner.run_scenarios(plant, gains, runs, horizon)
+    progress = study_cli.reproduce_progress(len(runs) * args.trials, horizon, args.plant, plant.dt)
+    results, wall = runner.run_scenarios(plant, gains, runs, horizon, **progress.runner_kwargs)
+    progress.close()
     header["wall_s"] = float(wall)  # the scenarios ran in one batch: one wall time
     print(f"  {wall:.1f} s (compilation included)")
     for sc, (trace, finite) in zip(scenarios, results, strict=True):

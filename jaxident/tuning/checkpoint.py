@@ -97,6 +97,11 @@ def read_config(out: Path) -> dict:
         ) from None
 
 
+# Settings a run saved before they existed had, implicitly: the paper's loop, no
+# force limit (docs/ALGORITHM.md §2.5–2.6).
+LEGACY_DEFAULTS = {"loop": "paper", "max_force": None}
+
+
 def check_resume_config(saved: dict, cfg) -> None:
     """Refuse to resume a run made with other settings.
 
@@ -107,6 +112,7 @@ def check_resume_config(saved: dict, cfg) -> None:
       ValueError: naming each setting that differs, with both values.
     """
     now = json.loads(json.dumps(cfg.to_json()))
+    saved = {**LEGACY_DEFAULTS, **saved}
     diffs = []
     for key in sorted(set(saved) | set(now)):
         if key in ("steps", "checkpoint"):

@@ -23,7 +23,7 @@ from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import sample_trials
 from jaxident.tuning import checkpoint
-from jaxident.tuning.checkpoint import to_jax, to_numpy
+from jaxident.tuning.checkpoint import LEGACY_DEFAULTS, to_jax, to_numpy
 from jaxident.tuning.loss import Limits, LossConfig, Problem, loss_fn, value_and_grad
 from jaxident.tuning.params import DEFAULT_FREE, to_unconstrained
 from jaxident.types import Gains, TrialParams, paper_gains
@@ -70,8 +70,7 @@ class TuneConfig:
         d = dict(d)
         d["free"] = tuple(d["free"])
         d["loss"] = LossConfig(**d["loss"])
-        d.setdefault("loop", "paper")  # written before the loop variants: the paper's loop
-        return TuneConfig(**d)
+        return TuneConfig(**{**LEGACY_DEFAULTS, **d})
 
 
 # Seeds of the trial sets: training minibatches use ``seed`` (trials
