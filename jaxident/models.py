@@ -1,23 +1,25 @@
-"""The dual-arm MJCF: loading, checking, and the model fields that change per trial.
+"""The per-trial model fields of an assembled dual-arm scene.
 
-The robot (``models/dual_arm.xml``) has two PR2-like 7-DOF arms and holds the
-2-DOF articulated object: the surface link (index 2) is rigidly attached to
-the LEFT hand, a slide joint along t and a hinge about k at the joint point
-p_c carry the rod link (index 1), and a weld closes the rod onto the RIGHT
-hand. See EQUATIONS.md, Notation, for the indices.
+The scene (`jaxident.plants.scene.build`: a robot MJCF with the 2-DOF
+articulated object attached between its end-effectors; the packaged robot is
+``models/pr2_like.xml``) holds the object: the surface link (index 2) is
+rigidly attached to the surface end-effector, a slide joint along t and a
+hinge about k at the joint point p_c carry the rod link (index 1), and a weld
+closes the rod onto the rod end-effector (the paper's Notation for the
+indices).
 
 One model serves every trial: `trial_fields` maps a `TrialParams` to the few
 `mjx.Model` arrays that encode the object's geometry (eq. (1): the virtual
 sticks r1_e1, r2_e2; eq. (8): the axes t_e2, k_e2) and the rod's grasp, and
 `trial_in_axes` gives the ``in_axes`` pytree that batches only those arrays
-under `jax.vmap`.
+under `jax.vmap`. The indices come from the scene's one index table,
+`jaxident.plants.scene.SceneIds` (`scene_ids`).
 """
 
 from __future__ import annotations
 
 import copy
 import pathlib
-from importlib import resources
 from typing import NamedTuple
 
 import jax
@@ -25,204 +27,30 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from jaxident.plants import scene
 from jaxident.types import TrialParams
 
 Array = jax.Array
 
-MODEL_FILE = "dual_arm.xml"
-
-# Arm joints in the order of q = [q1; q2] (eq. (11)): rod arm (right, index 1)
-# first, then the surface arm (left, index 2).
-_ARM_JOINT_SUFFIXES = (
-    "shoulder_pan_joint",
-    "shoulder_lift_joint",
-    "upper_arm_roll_joint",
-    "elbow_flex_joint",
-    "forearm_roll_joint",
-    "wrist_flex_joint",
-    "wrist_roll_joint",
-)
-ROD_ARM_JOINTS = tuple(f"r_{s}" for s in _ARM_JOINT_SUFFIXES)
-SURFACE_ARM_JOINTS = tuple(f"l_{s}" for s in _ARM_JOINT_SUFFIXES)
-ARM_JOINTS = ROD_ARM_JOINTS + SURFACE_ARM_JOINTS
-SLIDE_JOINT = "object_slide"
-HINGE_JOINT = "object_hinge"
-JOINTS = ARM_JOINTS + (SLIDE_JOINT, HINGE_JOINT)
-
-# Sites: end-effector frames {h_e1} (right), {h_e2} (left); the wrist sensor
-# frames; the rod's grasp frame (closed onto r_ee by the weld); the joint point.
-ROD_EE_SITE = "r_ee"
-SURFACE_EE_SITE = "l_ee"
-ROD_FT_SITE = "r_ft"
-SURFACE_FT_SITE = "l_ft"
-ROD_GRASP_SITE = "rod_grasp"
-JOINT_POINT_SITE = "joint_point"
-SITES = (
-    ROD_EE_SITE,
-    SURFACE_EE_SITE,
-    ROD_FT_SITE,
-    SURFACE_FT_SITE,
-    ROD_GRASP_SITE,
-    JOINT_POINT_SITE,
-)
-
-# Wrist force/torque sensors; row 0 of a Measurement is the surface arm.
-SURFACE_FORCE, SURFACE_TORQUE = "l_ft_force", "l_ft_torque"
-ROD_FORCE, ROD_TORQUE = "r_ft_force", "r_ft_torque"
-SENSORS = (SURFACE_FORCE, SURFACE_TORQUE, ROD_FORCE, ROD_TORQUE)
-
-ROD_HAND, SURFACE_HAND = "r_hand", "l_hand"
-SURFACE_BODY, SLIDER_BODY, ROD_BODY = "surface", "slider", "rod"
-BODIES = ("torso", ROD_HAND, SURFACE_HAND, SURFACE_BODY, SLIDER_BODY, ROD_BODY)
-
-WELD = "rod_grasp_weld"
-EQUALITIES = (WELD,)
-
-# Visual geoms of the object, re-posed per trial (they carry no mass and,
-# with contacts disabled, no dynamics).
-SURFACE_STEM_GEOM, SURFACE_PLATE_GEOM, ROD_GEOM = "surface_stem", "surface_plate", "rod_geom"
-GEOMS = (SURFACE_STEM_GEOM, SURFACE_PLATE_GEOM, ROD_GEOM)
-
-HOME_KEY = "home"
-
 
 def model_path() -> pathlib.Path:
-    """Path of the packaged MJCF.
-
-    The canonical file is ``models/dual_arm.xml`` at the repository root; an
-    identical copy ships inside the package (``jaxident/assets``) for installed
-    use. The repository file wins when both exist.
-    """
-    repo_file = pathlib.Path(__file__).resolve().parents[1] / "models" / MODEL_FILE
-    if repo_file.is_file():
-        return repo_file
-    packaged = resources.files("jaxident") / "assets" / MODEL_FILE
-    with resources.as_file(packaged) as p:
-        if pathlib.Path(p).is_file():
-            return pathlib.Path(p)
-    raise FileNotFoundError(
-        f"{MODEL_FILE} found neither at {repo_file} nor in the jaxident package assets"
-    )
+    """Path of the packaged robot MJCF (`scene.robot_path`)."""
+    return scene.robot_path()
 
 
-def load_model(path: str | pathlib.Path | None = None) -> mujoco.MjModel:
-    """Load and check the dual-arm MJCF (default: the packaged model).
+def load_model(path: str | pathlib.Path | None = None, **options) -> mujoco.MjModel:
+    """The compiled scene of a robot (default: the packaged PR2-like robot).
 
     Args:
-      path: an MJCF file; ``None`` loads `model_path()`.
-
-    Returns:
-      The compiled model, after `check_model`.
+      path: a robot MJCF; ``None`` is the packaged robot.
+      **options: `scene.build` options (sites, joints, sensors, nominal).
     """
-    m = mujoco.MjModel.from_xml_path(str(model_path() if path is None else path))
-    check_model(m)
-    return m
+    return scene.build(path, **options).model
 
 
-def _names(m: mujoco.MjModel, obj: mujoco.mjtObj, count: int) -> list[str]:
-    return [mujoco.mj_id2name(m, obj, i) or "" for i in range(count)]
-
-
-def check_model(m: mujoco.MjModel) -> None:
-    """Check that ``m`` has every element the plant needs.
-
-    Raises:
-      ValueError: naming, per kind of element, what is missing and what exists.
-    """
-    kinds = (
-        ("joint", mujoco.mjtObj.mjOBJ_JOINT, m.njnt, JOINTS),
-        ("site", mujoco.mjtObj.mjOBJ_SITE, m.nsite, SITES),
-        ("sensor", mujoco.mjtObj.mjOBJ_SENSOR, m.nsensor, SENSORS),
-        ("body", mujoco.mjtObj.mjOBJ_BODY, m.nbody, BODIES),
-        ("equality", mujoco.mjtObj.mjOBJ_EQUALITY, m.neq, EQUALITIES),
-        ("geom", mujoco.mjtObj.mjOBJ_GEOM, m.ngeom, GEOMS),
-    )
-    problems = []
-    for kind, obj, count, required in kinds:
-        have = _names(m, obj, count)
-        missing = [n for n in required if n not in have]
-        if missing:
-            problems.append(
-                f"missing {kind}(s) {missing}; the model has {kind}s {[n for n in have if n]}"
-            )
-    if problems:
-        raise ValueError("dual-arm model is incomplete: " + "; ".join(problems))
-
-    def jid(name):
-        return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, name)
-
-    wrong = [
-        n for n in ARM_JOINTS + (HINGE_JOINT,) if m.jnt_type[jid(n)] != mujoco.mjtJoint.mjJNT_HINGE
-    ]
-    if m.jnt_type[jid(SLIDE_JOINT)] != mujoco.mjtJoint.mjJNT_SLIDE:
-        wrong.append(SLIDE_JOINT)
-    if wrong:
-        raise ValueError(
-            f"joints of the wrong type (arm joints and {HINGE_JOINT} must be "
-            f"hinges, {SLIDE_JOINT} a slide): {wrong}"
-        )
-    order = [m.jnt_dofadr[jid(n)] for n in JOINTS]
-    if order != list(range(len(JOINTS))):
-        raise ValueError(
-            f"joints must occupy dofs 0..{len(JOINTS) - 1} in the order {JOINTS}; "
-            f"their dof addresses are {order}"
-        )
-    weld = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_EQUALITY, WELD)
-    sid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, n)
-    if (
-        m.eq_type[weld] != mujoco.mjtEq.mjEQ_WELD
-        or m.eq_objtype[weld] != mujoco.mjtObj.mjOBJ_SITE
-        or {int(m.eq_obj1id[weld]), int(m.eq_obj2id[weld])}
-        != {sid(ROD_GRASP_SITE), sid(ROD_EE_SITE)}
-    ):
-        raise ValueError(
-            f"equality {WELD!r} must be a site weld between {ROD_GRASP_SITE!r} and {ROD_EE_SITE!r}"
-        )
-    bid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n)
-    chain = [(SURFACE_BODY, SURFACE_HAND), (SLIDER_BODY, SURFACE_BODY), (ROD_BODY, SLIDER_BODY)]
-    bad = [c for c, p in chain if m.body_parentid[bid(c)] != bid(p)]
-    if bad or m.site_bodyid[sid(ROD_GRASP_SITE)] != bid(ROD_BODY):
-        raise ValueError(
-            f"object bodies must form the chain {SURFACE_HAND} > {SURFACE_BODY} > "
-            f"{SLIDER_BODY} > {ROD_BODY} (with site {ROD_GRASP_SITE!r} on "
-            f"{ROD_BODY}); wrong parent for {bad}"
-        )
-
-
-class ModelIds(NamedTuple):
-    """Static indices into the model (Python ints), see `model_ids`."""
-
-    surface_body: int
-    slider_body: int
-    rod_body: int
-    slide_jnt: int
-    hinge_jnt: int
-    rod_grasp_site: int
-    stem_geom: int
-    plate_geom: int
-    rod_geom: int
-
-
-def model_ids(m: mujoco.MjModel) -> ModelIds:
-    """Indices of the elements that `trial_fields` rewrites."""
-    i = lambda obj, n: int(mujoco.mj_name2id(m, obj, n))
-    B, J, S, G = (
-        mujoco.mjtObj.mjOBJ_BODY,
-        mujoco.mjtObj.mjOBJ_JOINT,
-        mujoco.mjtObj.mjOBJ_SITE,
-        mujoco.mjtObj.mjOBJ_GEOM,
-    )
-    return ModelIds(
-        surface_body=i(B, SURFACE_BODY),
-        slider_body=i(B, SLIDER_BODY),
-        rod_body=i(B, ROD_BODY),
-        slide_jnt=i(J, SLIDE_JOINT),
-        hinge_jnt=i(J, HINGE_JOINT),
-        rod_grasp_site=i(S, ROD_GRASP_SITE),
-        stem_geom=i(G, SURFACE_STEM_GEOM),
-        plate_geom=i(G, SURFACE_PLATE_GEOM),
-        rod_geom=i(G, ROD_GEOM),
-    )
+def model_ids(m: mujoco.MjModel) -> scene.SceneIds:
+    """The scene's index table (`scene.scene_ids`)."""
+    return scene.scene_ids(m)
 
 
 class TrialFields(NamedTuple):
@@ -293,7 +121,7 @@ def _quat_z_to(v: Array) -> Array:
     return q / jnp.linalg.norm(q)
 
 
-def trial_fields(base, ids: ModelIds, trial: TrialParams) -> TrialFields:
+def trial_fields(base, ids: scene.SceneIds, trial: TrialParams) -> TrialFields:
     """The per-trial model arrays of one trial (pure JAX, vmappable).
 
     The surface body's frame is {h_e2}; the slider sits at the joint point
@@ -304,7 +132,7 @@ def trial_fields(base, ids: ModelIds, trial: TrialParams) -> TrialFields:
 
     Args:
       base: the shared `mjx.Model` (or any object with the same array fields).
-      ids: `model_ids` of the model.
+      ids: the scene's `scene.SceneIds`.
       trial: one trial (unbatched).
 
     Returns:
@@ -397,11 +225,8 @@ def trial_mj_model(m: mujoco.MjModel, trial: TrialParams) -> mujoco.MjModel:
 
 
 __all__ = [
-    "ARM_JOINTS",
-    "ModelIds",
     "TrialFields",
     "apply_trial_fields",
-    "check_model",
     "load_model",
     "model_ids",
     "model_path",

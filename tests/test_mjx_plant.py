@@ -16,6 +16,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from jaxident import models  # noqa: E402
+from jaxident.plants import scene  # noqa: E402
 from jaxident.plants.mjx import MJXPlant, check_reachable  # noqa: E402
 from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
 
@@ -38,7 +39,7 @@ _N_CONTROL = 500  # × 2 substeps = 1000 physics steps
 
 
 def _ranges() -> TrialRanges:
-    return MJXPlant.trial_ranges()
+    return MJXPlant.create(settle_steps=0).trial_ranges()
 
 
 def _take(tree, i):
@@ -108,7 +109,7 @@ def test_jacobian_matches_mujoco_c(plant, trials, states, measure):
     mujoco.mj_forward(mc, dc)
     J = np.zeros((12, 14))
     for arm, (site, cols) in enumerate(
-        ((models.ROD_EE_SITE, slice(0, 7)), (models.SURFACE_EE_SITE, slice(7, 14)))
+        ((scene.DEFAULT_ROD_SITE, slice(0, 7)), (scene.DEFAULT_SURFACE_SITE, slice(7, 14)))
     ):
         jp, jr = np.zeros((3, mc.nv)), np.zeros((3, mc.nv))
         mujoco.mj_jacSite(mc, dc, jp, jr, mc.site(site).id)
@@ -193,15 +194,15 @@ def test_static_load(plant, states, step, measure):
     mass = lambda *names: sum(m.body(n).mass[0] for n in names)
     raw = _world_raw(plant, s.data).sum(0)
     hanging = mass(
-        models.ROD_HAND,
-        models.SURFACE_HAND,
-        models.SURFACE_BODY,
-        models.SLIDER_BODY,
-        models.ROD_BODY,
+        "r_hand",
+        "l_hand",
+        scene.SURFACE_BODY,
+        scene.SLIDER_BODY,
+        scene.ROD_BODY,
     )
     assert np.abs(raw - [0.0, 0.0, hanging * g]).max() < _STATIC_FORCE_TOL, raw
     f = np.asarray(measure(s).f).sum(0)  # both wrenches the hands exert on the object
-    moving = mass(models.SLIDER_BODY, models.ROD_BODY)
+    moving = mass(scene.SLIDER_BODY, scene.ROD_BODY)
     assert np.abs(f - [0.0, 0.0, moving * g]).max() < _STATIC_FORCE_TOL, f
 
 
@@ -264,7 +265,7 @@ def test_default_reset_settles():
     assert float(plant.weld_error(s)) < _WELD_TOL
     assert np.abs(np.asarray(s.data.qvel)).max() < 1e-2
     f = np.asarray(plant.measure(s).f).sum(0)
-    moving = sum(plant.mj_model.body(n).mass[0] for n in (models.SLIDER_BODY, models.ROD_BODY))
+    moving = sum(plant.mj_model.body(n).mass[0] for n in (scene.SLIDER_BODY, scene.ROD_BODY))
     assert np.abs(f - [0.0, 0.0, moving * 9.81]).max() < 0.1
 
 

@@ -1,4 +1,4 @@
-"""The dual-arm MJCF: loading, checking, and the per-trial model fields."""
+"""The packaged scene: loading, the robot-only MJCF, and the per-trial model fields."""
 
 import os
 
@@ -14,6 +14,7 @@ import pytest  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from jaxident import models  # noqa: E402
+from jaxident.plants import scene  # noqa: E402
 from jaxident.plants.mjx import MJXPlant  # noqa: E402
 from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
 
@@ -23,7 +24,7 @@ _BATCH = 1024
 
 
 def _ranges() -> TrialRanges:
-    return MJXPlant.trial_ranges()
+    return MJXPlant.create(settle_steps=0).trial_ranges()
 
 
 def test_model_loads_and_passes_check():
@@ -34,29 +35,25 @@ def test_model_loads_and_passes_check():
     mujoco.mj_forward(m, mujoco.MjData(m))
 
 
-def test_packaged_copy_is_identical():
+def test_robot_file_holds_only_the_robot():
+    """One copy of the model, robot only: the object, weld and sensors come from the builder."""
     repo = pathlib.Path(models.__file__).resolve().parents[1]
-    assert (repo / "models" / models.MODEL_FILE).read_bytes() == (
-        repo / "jaxident" / "assets" / models.MODEL_FILE
-    ).read_bytes()
+    assert not (repo / "jaxident" / "assets").exists()
+    r = mujoco.MjModel.from_xml_path(str(models.model_path()))
+    assert models.model_path() == repo / "models" / scene.ROBOT_FILE
+    assert r.nq == 14 and r.neq == 0 and r.nsensor == 0 and r.nu == 28
+    names = [r.body(i).name for i in range(r.nbody)]
+    assert scene.SURFACE_BODY not in names and scene.ROD_BODY not in names
 
 
-def _xml_without(line: str) -> str:
-    xml = models.model_path().read_text()
-    assert line in xml
-    return xml.replace(line, "")
+def test_wheel_ships_the_model_directory():
+    """The packaging maps the data package onto ``models/`` (no second copy in the tree)."""
+    import tomllib
 
-
-def test_missing_sensor_is_named():
-    m = mujoco.MjModel.from_xml_string(_xml_without('<torque name="l_ft_torque" site="l_ft"/>'))
-    with pytest.raises(ValueError, match=r"missing sensor\(s\) \['l_ft_torque'\].*l_ft_force"):
-        models.check_model(m)
-
-
-def test_missing_site_is_named():
-    m = mujoco.MjModel.from_xml_string(_xml_without('<site name="joint_point" class="marker"/>'))
-    with pytest.raises(ValueError, match=r"missing site\(s\) \['joint_point'\].*rod_grasp"):
-        models.check_model(m)
+    repo = pathlib.Path(models.__file__).resolve().parents[1]
+    cfg = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert cfg["package-dir"]["jaxident.models_data"] == "models"
+    assert "*.xml" in cfg["package-data"]["jaxident.models_data"]
 
 
 def test_home_keyframe_closes_the_chain():
@@ -74,15 +71,15 @@ def test_nominal_trial_reproduces_the_mjcf():
     trial = sample_trials(0, 1, _ranges())
     trial = jax.tree_util.tree_map(lambda x: x[0], trial)
     obj = trial.obj._replace(
-        r1_e1=jnp.asarray(MJXPlant.nominal_r1_e1, jnp.float32),
-        r2_e2=jnp.asarray(MJXPlant.nominal_r2_e2, jnp.float32),
+        r1_e1=jnp.asarray(scene.PACKAGED_NOMINAL.r1_e1, jnp.float32),
+        r2_e2=jnp.asarray(scene.PACKAGED_NOMINAL.r2_e2, jnp.float32),
         t_e2=jnp.asarray([0.0, 1.0, 0.0]),
         k_e2=jnp.asarray([0.0, 0.0, 1.0]),
     )
     trial = trial._replace(
         obj=obj,
-        R_e2=jnp.asarray(MJXPlant.nominal_R_e2, jnp.float32),
-        R_e1=jnp.asarray(MJXPlant.nominal_R_e1, jnp.float32),
+        R_e2=jnp.asarray(scene.PACKAGED_NOMINAL.R_e2, jnp.float32),
+        R_e1=jnp.asarray(scene.PACKAGED_NOMINAL.R_e1, jnp.float32),
     )
     fields = models.trial_fields(m, ids, trial)
     for name in ("body_pos", "body_ipos", "jnt_axis", "site_pos", "site_quat"):
@@ -98,7 +95,7 @@ def test_vmapped_models_hold_distinct_objects():
     trials = sample_trials(3, _BATCH, _ranges())
     fields = jax.vmap(lambda tr: models.trial_fields(mx, ids, tr))(trials)
     batched = models.apply_trial_fields(mx, fields)  # leading axis on the fields only
-    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, models.HOME_KEY)
+    key = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_KEY, scene.HOME_KEY)
     d = mjx.make_data(mx).replace(qpos=jnp.asarray(m.key_qpos[key], jnp.float32))
 
     def anchor(mm, d):
@@ -112,7 +109,7 @@ def test_vmapped_models_hold_distinct_objects():
     dh = mujoco.MjData(m)
     dh.qpos[:] = m.key_qpos[key]
     mujoco.mj_kinematics(m, dh)
-    site = dh.site(models.SURFACE_EE_SITE)
+    site = dh.site(scene.DEFAULT_SURFACE_SITE)
     expect = site.xpos + np.asarray(trials.obj.r2_e2) @ site.xmat.reshape(3, 3).T
     assert np.abs(np.asarray(xa) - expect).max() < _ANCHOR_TOL
     assert len(np.unique(np.round(np.asarray(xa), 6), axis=0)) == _BATCH

@@ -1,15 +1,18 @@
-"""MJX plant: two simulated 7-DOF arms holding the articulated object.
+"""MJX plant: two simulated servoed arms holding the articulated object.
 
 Same interface as `jaxident.plants.analytic.AnalyticPlant` (``reset``,
 ``measure``, ``step``, ``truth``, ``dt``, ``n_joints``, ``n_sensors``), but
-the robot is the MJCF of `jaxident.models`: joint servos track the commanded
+the robot is any dual-arm MJCF assembled by `jaxident.plants.scene.build`
+(default: the packaged PR2-like robot; `MJXPlant.from_robot` for yours), with
+n1 + n2 arm joints (6 or more per arm): joint servos track the commanded
 joint velocities, the object's slide and hinge are real joints, and the
 wrist wrenches come from MuJoCo's force/torque sensors. Every method is pure
 and jit-free; the caller jits and vmaps.
 
-Servos: each arm joint has a position actuator on the set point q_ref,
-which the plant integrates from the commanded joint velocity (as the PR2's
-own controllers do), and a velocity actuator whose control is
+Servos: each arm joint has a position actuator on the set point q_ref (the
+robot's own, with its gains, or one the scene builder adds), which the plant
+integrates from the commanded joint velocity (as the PR2's own controllers
+do), and a velocity actuator (if the robot has one) whose control is
 ``velocity_feedforward`` × the commanded velocity. The default 0 makes the
 latter the servo's derivative term on the *measured* velocity only
 (derivative on measurement). Feeding the command forward through it (1.0)
@@ -17,7 +20,8 @@ turns a commanded joint velocity into an instantaneous wrench against the
 rigid object, and the paper's torque PI gain (α_τ = 0.5, eq. (17)) then
 closes a sampled loop whose gain α_τ·D (D: the servos' damping seen at the
 wrist) exceeds 1 in some grasps: 4 of the paper's 40 rotational trials
-diverge (docs/ALGORITHM.md §4).
+diverge (docs/ALGORITHM.md §4, which also states how the servo gains bound
+the force loop).
 
 Timing: one control period ``dt`` runs ``substeps`` MJX physics steps of
 ``dt / substeps`` with the servo set points held (zero-order hold). The
@@ -47,7 +51,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import math
 from typing import NamedTuple
 
 import jax
@@ -57,24 +60,11 @@ import numpy as np
 from mujoco import mjx
 
 from jaxident import models
+from jaxident.plants import scene
 from jaxident.trials import TrialRanges
 from jaxident.types import Measurement, TrialParams, Truth
 
 Array = jax.Array
-
-# Nominal grasps of the nominal object (models/dual_arm.xml keyframe "home"):
-# the surface gripper points forward and 0.4 rad to the right, the rod gripper
-# points left (+y), at the joint 0.2 m ahead of it along its own x axis.
-_NOMINAL_P_E2 = (0.65, 0.2, 0.9)
-_YAW_E2 = -0.4
-_NOMINAL_R_E2 = (
-    (math.cos(_YAW_E2), -math.sin(_YAW_E2), 0.0),
-    (math.sin(_YAW_E2), math.cos(_YAW_E2), 0.0),
-    (0.0, 0.0, 1.0),
-)
-_NOMINAL_R_E1 = ((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 1.0))
-_NOMINAL_R1_E1 = (0.2, 0.0, 0.0)
-_NOMINAL_R2_E2 = (0.0, -0.15, 0.0)
 
 
 class PlantState(NamedTuple):
@@ -82,60 +72,12 @@ class PlantState(NamedTuple):
 
     data: mjx.Data  # MJX state; kinematics refreshed to the current qpos
     fields: models.TrialFields  # this trial's model fields
-    q_ref: Array  # shape=(14,), servo set points
+    q_ref: Array  # shape=(n,), servo set points
     wrench: Array  # shape=(2, 6), noise-free [f; τ] of (surface, rod), world, about p_e
     step: Array  # shape=(), int32 control-step count (noise stream)
     sensor_bias: Array  # shape=(2, 6)
     key: Array  # shape=(2,)
     ik_error: Array  # shape=(), IK residual at reset [m and rad, 2-norm of both arms]
-
-
-class _Ids(NamedTuple):
-    """Static indices (numpy / Python ints)."""
-
-    model: models.ModelIds
-    qpos_arm: np.ndarray  # (14,) qpos addresses of q = [q1; q2]
-    dof_arm: np.ndarray  # (14,)
-    qpos_slide: int
-    qpos_hinge: int
-    dof_slide: int
-    dof_hinge: int
-    ee_site: tuple  # (rod, surface)
-    ft_site: tuple  # (rod, surface)
-    sens_adr: tuple  # ((f, τ) rod, (f, τ) surface)
-    payload: tuple  # (rod bodies, surface bodies)
-
-
-def _ids(m: mujoco.MjModel) -> _Ids:
-    n2i = lambda obj, n: int(mujoco.mj_name2id(m, obj, n))
-    J, S, B, SE = (
-        mujoco.mjtObj.mjOBJ_JOINT,
-        mujoco.mjtObj.mjOBJ_SITE,
-        mujoco.mjtObj.mjOBJ_BODY,
-        mujoco.mjtObj.mjOBJ_SENSOR,
-    )
-    jids = [n2i(J, n) for n in models.ARM_JOINTS]
-    sl, hi = n2i(J, models.SLIDE_JOINT), n2i(J, models.HINGE_JOINT)
-    adr = lambda n: int(m.sensor_adr[n2i(SE, n)])
-    return _Ids(
-        model=models.model_ids(m),
-        qpos_arm=np.asarray(m.jnt_qposadr[jids]),
-        dof_arm=np.asarray(m.jnt_dofadr[jids]),
-        qpos_slide=int(m.jnt_qposadr[sl]),
-        qpos_hinge=int(m.jnt_qposadr[hi]),
-        dof_slide=int(m.jnt_dofadr[sl]),
-        dof_hinge=int(m.jnt_dofadr[hi]),
-        ee_site=(n2i(S, models.ROD_EE_SITE), n2i(S, models.SURFACE_EE_SITE)),
-        ft_site=(n2i(S, models.ROD_FT_SITE), n2i(S, models.SURFACE_FT_SITE)),
-        sens_adr=(
-            (adr(models.ROD_FORCE), adr(models.ROD_TORQUE)),
-            (adr(models.SURFACE_FORCE), adr(models.SURFACE_TORQUE)),
-        ),
-        payload=(
-            np.asarray([n2i(B, models.ROD_HAND)]),
-            np.asarray([n2i(B, models.SURFACE_HAND), n2i(B, models.SURFACE_BODY)]),
-        ),
-    )
 
 
 def _rot_error(R_target: Array, R: Array) -> Array:
@@ -155,18 +97,22 @@ def _tanhc(x: Array) -> Array:
 class MJXPlant:
     """Static configuration of the MJX plant.
 
-    Build it with `MJXPlant.create`, which also fixes the physics timestep.
+    Build it with `MJXPlant.create` (a compiled scene, default the packaged
+    robot) or `MJXPlant.from_robot` (a robot MJCF), which also fix the
+    physics timestep. The scene's index table is ``plant.ids``
+    (`scene.SceneIds`).
 
     Attributes:
       mx: the shared `mjx.Model` (nominal object; each trial overrides its
         `models.TrialFields`).
-      mj_model: the MuJoCo C model it was made from (timestep already set).
+      mj_model: the MuJoCo C scene it was made from (timestep already set).
       dt: control period [s].
       substeps: physics steps per control period.
       n_sensors: 1 (surface arm, as in the paper) or 2 (both wrists).
       velocity_feedforward: fraction of the commanded joint velocity sent to
         the velocity actuators (0: pure damping on the measured velocity;
-        see the module docstring for why 1 is unstable with the paper's α_τ).
+        see the module docstring for why 1 is unstable with the paper's α_τ);
+        > 0 needs a velocity actuator on every arm joint.
       sigma_f, sigma_tau: white sensor noise [N, N m].
       slide_friction, hinge_friction: Coulomb friction of the object's joints
         [N, N m], smoothed as F tanh(v/ε) (as in the analytic plant).
@@ -194,24 +140,62 @@ class MJXPlant:
     ik_iters: int = 40
     ik_damping: float = 1e-4
 
-    n_joints = 14
-    nominal_p_e2 = np.asarray(_NOMINAL_P_E2)
-    nominal_R_e2 = np.asarray(_NOMINAL_R_E2)
-    nominal_R_e1 = np.asarray(_NOMINAL_R_E1)
-    nominal_r1_e1 = np.asarray(_NOMINAL_R1_E1)
-    nominal_r2_e2 = np.asarray(_NOMINAL_R2_E2)
+    @property
+    def ids(self) -> scene.SceneIds:
+        """The scene's one index table."""
+        return self._ids
 
-    @classmethod
-    def trial_ranges(cls, **overrides) -> TrialRanges:
-        """`TrialRanges` around this plant's nominal grasps (reachable by both arms)."""
+    @property
+    def n_joints(self) -> int:
+        """n1 + n2, the length of q = [q1; q2] (eq. (11))."""
+        return int(sum(self._ids.n_arm))
+
+    @property
+    def nominal(self) -> scene.Nominal:
+        """The scene's nominal grasp (found by the builder or given to it)."""
+        return self._ids.nominal
+
+    def trial_ranges(self, **overrides) -> TrialRanges:
+        """`TrialRanges` around this scene's nominal grasp (reachable by both arms)."""
+        n = self.nominal
         nominal = dict(
-            p_e2=tuple(map(float, cls.nominal_p_e2)),
-            R_e2=tuple(map(tuple, cls.nominal_R_e2.tolist())),
-            R_e1=tuple(map(tuple, cls.nominal_R_e1.tolist())),
-            r1_e1=tuple(map(float, cls.nominal_r1_e1)),
-            r2_e2=tuple(map(float, cls.nominal_r2_e2)),
+            p_e2=tuple(map(float, n.p_e2)),
+            R_e2=tuple(tuple(map(float, row)) for row in n.R_e2),
+            R_e1=tuple(tuple(map(float, row)) for row in n.R_e1),
+            r1_e1=tuple(map(float, n.r1_e1)),
+            r2_e2=tuple(map(float, n.r2_e2)),
         )
         return TrialRanges(**{**nominal, **overrides})
+
+    @classmethod
+    def from_robot(
+        cls,
+        robot=None,
+        rod_site: str | None = None,
+        surface_site: str | None = None,
+        *,
+        scene_options: dict | None = None,
+        **create_options,
+    ) -> MJXPlant:
+        """Assemble the scene of a robot MJCF and make its plant.
+
+        The CLI's ``--robot PATH --rod-site NAME --surface-site NAME`` map to
+        ``robot``, ``rod_site``, ``surface_site``; ``--sensors`` to
+        ``n_sensors`` (a `create` option). ``robot=None`` is the packaged
+        robot with its own sites (``r_ee``, ``l_ee``, sensors at ``r_ft``,
+        ``l_ft``).
+
+        Args:
+          robot: path of the robot MJCF.
+          rod_site, surface_site: end-effector sites of the rod arm (index 1)
+            and the surface arm (index 2).
+          scene_options: further `scene.build` options (``rod_ft_site``,
+            ``surface_ft_site``, ``rod_joints``, ``surface_joints``,
+            ``nominal``, ``search``).
+          **create_options: `create` options (dt, substeps, n_sensors, …).
+        """
+        sc = scene.build(robot, rod_site, surface_site, **(scene_options or {}))
+        return cls.create(sc.model, **create_options)
 
     @classmethod
     def create(
@@ -224,24 +208,23 @@ class MJXPlant:
         hinge_damping: float | None = None,
         **config,
     ) -> MJXPlant:
-        """Make a plant from a MuJoCo model (default: `models.load_model()`).
+        """Make a plant from a compiled scene (default: the packaged robot's).
 
         Args:
-          m: the dual-arm model; copied, never modified.
+          m: a scene assembled by `scene.build`; copied, never modified.
           dt: control period [s].
           substeps: physics steps per control period (timestep = dt/substeps).
           slide_damping, hinge_damping: viscous friction of the object's joints
-            [N s/m, N m s/rad]; ``None`` keeps the MJCF values (1.0, 0.05).
+            [N s/m, N m s/rad]; ``None`` keeps the scene's values (1.0, 0.05).
           **config: the other dataclass fields (n_sensors, sigma_f, …).
         """
-        m = models.load_model() if m is None else m
-        models.check_model(m)
+        m = scene.build().model if m is None else m
+        ids = scene.scene_ids(m)
         if not dt > 0 or substeps < 1 or int(substeps) != substeps:
             raise ValueError(f"need dt > 0 and a whole substeps >= 1, got {dt}, {substeps}")
         m = copy.deepcopy(m)
         m.opt.timestep = dt / substeps
         m.opt.iterations = 1
-        ids = _ids(m)
         if slide_damping is not None:
             m.dof_damping[ids.dof_slide] = slide_damping
         if hinge_damping is not None:
@@ -265,20 +248,33 @@ class MJXPlant:
         ):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        object.__setattr__(self, "_ids", _ids(self.mj_model))
+        ids = scene.scene_ids(self.mj_model)
+        object.__setattr__(self, "_ids", ids)
+        if self.n_sensors == 2 and ids.sens_adr[0] is None:
+            raise ValueError(
+                "n_sensors=2 needs sensors at both wrists: build the scene with n_sensors=2"
+            )
+        if self.velocity_feedforward > 0 and (ids.vel_act < 0).any():
+            raise ValueError(
+                "velocity_feedforward > 0 needs a velocity actuator on every arm joint; "
+                "add them to the robot or leave velocity_feedforward at 0"
+            )
 
     # ---------------------------------------------------------------- internals
 
     @property
     def home_q(self) -> np.ndarray:
-        """Arm joints of the ``home`` keyframe (IK seed and null-space target)."""
-        key = mujoco.mj_name2id(self.mj_model, mujoco.mjtObj.mjOBJ_KEY, models.HOME_KEY)
-        qpos = self.mj_model.key_qpos[key] if key >= 0 else self.mj_model.qpos0
-        return np.asarray(qpos[self._ids.qpos_arm])
+        """IK seed and null-space target: the home posture, or the nominal grasp's
+        IK solution when home does not hold the nominal object (`grasp.seed_for`)."""
+        return np.asarray(self._ids.ik_seed)
+
+    def _arm(self, arm: int) -> slice:
+        n1, n2 = self._ids.n_arm
+        return slice(0, n1) if arm == 0 else slice(n1, n1 + n2)
 
     def _limits(self, dtype) -> tuple[Array, Array]:
         m, ids = self.mj_model, self._ids
-        jnt = [int(np.nonzero(m.jnt_qposadr == a)[0][0]) for a in ids.qpos_arm]
+        jnt = ids.arm_jnt
         lim = m.jnt_limited[jnt].astype(bool)
         lo = np.where(lim, m.jnt_range[jnt, 0], -np.inf)
         hi = np.where(lim, m.jnt_range[jnt, 1], np.inf)
@@ -297,10 +293,10 @@ class MJXPlant:
         return mjx.com_pos(m, mjx.kinematics(m, d))
 
     def _site_jac(self, m: mjx.Model, d: mjx.Data, arm: int) -> Array:
-        """6×7 Jacobian [linear; angular] of end-effector ``arm`` (0 rod, 1 surface)."""
+        """6×n_arm Jacobian [linear; angular] of end-effector ``arm`` (0 rod, 1 surface)."""
         site = self._ids.ee_site[arm]
         jacp, jacr = mjx.jac(m, d, d.site_xpos[site], m.site_bodyid[site])
-        cols = self._ids.dof_arm[7 * arm : 7 * arm + 7]
+        cols = self._ids.dof_arm[self._arm(arm)]
         return jnp.concatenate([jacp[cols].T, jacr[cols].T], axis=0)
 
     def _wrench(self, m: mjx.Model, d: mjx.Data) -> Array:
@@ -313,6 +309,9 @@ class MJXPlant:
         g = m.opt.gravity
         rows = []
         for arm in (1, 0):  # surface first: row 0 of a Measurement
+            if ids.sens_adr[arm] is None:  # no rod sensor in the scene
+                rows.append(jnp.zeros(6, d.sensordata.dtype))
+                continue
             fa, ta = ids.sens_adr[arm]
             ft, ee = ids.ft_site[arm], ids.ee_site[arm]
             R = d.site_xmat[ft]
@@ -353,8 +352,17 @@ class MJXPlant:
         d, _ = jax.lax.scan(sub, d, None, length=self.substeps)
         return d
 
+    def _ctrl(self, d, q_ref, u):
+        """Servo controls: set points on the position actuators, ``u`` on the velocity ones."""
+        ids = self._ids
+        ctrl = d.ctrl.at[ids.pos_act].set(q_ref.astype(d.ctrl.dtype))
+        has = ids.vel_act >= 0
+        if has.any():
+            ctrl = ctrl.at[ids.vel_act[has]].set(u[has].astype(d.ctrl.dtype))
+        return ctrl
+
     def _advance(self, m, d, q_ref, qdot):
-        ctrl = jnp.concatenate([q_ref, self.velocity_feedforward * qdot]).astype(d.ctrl.dtype)
+        ctrl = self._ctrl(d, q_ref, self.velocity_feedforward * qdot)
         d = self._physics(m, d.replace(ctrl=ctrl))
         wrench = self._wrench(m, d)
         return self._kinematics(m, d), wrench
@@ -370,10 +378,10 @@ class MJXPlant:
         with a null-space pull towards it, clipped to the joint limits.
 
         Returns:
-          q: shape (14,), ``[q1; q2]``.
+          q: shape (n,), ``[q1; q2]``.
           residual: shape (), 2-norm of the 12 pose errors [m, rad].
         """
-        fields = models.trial_fields(self.mx, self._ids.model, trial)
+        fields = models.trial_fields(self.mx, self._ids, trial)
         m = models.apply_trial_fields(self.mx, fields)
         dtype = m.body_pos.dtype
         f = lambda x: jnp.asarray(x, dtype)
@@ -401,9 +409,9 @@ class MJXPlant:
                 J = self._site_jac(m, d, arm)
                 JJt = J @ J.T + self.ik_damping * jnp.eye(6, dtype=dtype)
                 Jp = J.T @ jnp.linalg.solve(JJt, jnp.eye(6, dtype=dtype))
-                null = jnp.eye(7, dtype=dtype) - Jp @ J
-                qa = q[7 * arm : 7 * arm + 7]
-                dq.append(Jp @ e + null @ (0.2 * (q_home[7 * arm : 7 * arm + 7] - qa)))
+                sl = self._arm(arm)
+                null = jnp.eye(sl.stop - sl.start, dtype=dtype) - Jp @ J
+                dq.append(Jp @ e + null @ (0.2 * (q_home[sl] - q[sl])))
             return jnp.clip(q + jnp.concatenate(dq), lo, hi).astype(q.dtype)
 
         q = jax.lax.fori_loop(0, self.ik_iters, body, q_home)
@@ -419,13 +427,14 @@ class MJXPlant:
         with the set points held let the servos take up the static load.
         ``ik_error`` records the IK residual (see `check_reachable`).
         """
-        fields = models.trial_fields(self.mx, self._ids.model, trial)
+        fields = models.trial_fields(self.mx, self._ids, trial)
         m = models.apply_trial_fields(self.mx, fields)
         q, residual = self.solve_ik(trial)
         d = mjx.make_data(m)
         d = d.replace(qpos=self._qpos(d, q))
         zeros = jnp.zeros(self.n_joints, q.dtype)
-        d = mjx.forward(m, d.replace(ctrl=jnp.concatenate([q, zeros]).astype(d.ctrl.dtype)))
+        d = d.replace(ctrl=jnp.zeros_like(d.ctrl))
+        d = mjx.forward(m, d.replace(ctrl=self._ctrl(d, q, zeros)))
         d = self._kinematics(m, d)
         wrench = self._wrench(m, d)
 
@@ -463,8 +472,8 @@ class MJXPlant:
         dtype = d.qpos.dtype
         J1, J2 = self._site_jac(m, d, 0), self._site_jac(m, d, 1)
         qd = d.qvel[ids.dof_arm]
-        z = jnp.zeros((6, 7), dtype)
-        J = jnp.block([[J1, z], [z, J2]])
+        n1, n2 = ids.n_arm
+        J = jnp.block([[J1, jnp.zeros((6, n2), dtype)], [jnp.zeros((6, n1), dtype), J2]])
         lo, hi = self._limits(dtype)
         S = self.n_sensors
         noise = jax.random.normal(jax.random.fold_in(state.key, state.step), (S, 6), dtype)
@@ -475,10 +484,10 @@ class MJXPlant:
         return Measurement(
             p1=d.site_xpos[e1],
             R1=d.site_xmat[e1],
-            v1=J1 @ qd[:7],
+            v1=J1 @ qd[:n1],
             p2=d.site_xpos[e2],
             R2=d.site_xmat[e2],
-            v2=J2 @ qd[7:],
+            v2=J2 @ qd[n1:],
             J=J,
             q=d.qpos[ids.qpos_arm],
             q_lo=lo,
@@ -489,7 +498,7 @@ class MJXPlant:
 
     def truth(self, state: PlantState) -> Truth:
         """Joint point p_c (hinge anchor, rod side) and the world axes t, k."""
-        d, ids = state.data, self._ids.model
+        d, ids = state.data, self._ids
         return Truth(
             p_c=d.xanchor[ids.hinge_jnt], t=d.xaxis[ids.slide_jnt], k=d.xaxis[ids.hinge_jnt]
         )
@@ -498,7 +507,7 @@ class MJXPlant:
         """Distance [m] between the rod's grasp site and the rod end-effector."""
         d = state.data
         return jnp.linalg.norm(
-            d.site_xpos[self._ids.model.rod_grasp_site] - d.site_xpos[self._ids.ee_site[0]]
+            d.site_xpos[self._ids.rod_grasp_site] - d.site_xpos[self._ids.ee_site[0]]
         )
 
 
@@ -524,4 +533,53 @@ def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> 
         )
 
 
-__all__ = ["MJXPlant", "PlantState", "check_reachable"]
+def reachable_trials(plant: MJXPlant, sample, n: int, tol: float = 1e-3, max_rounds: int = 8):
+    """``n`` trials that the reset IK reaches, unreachable ones replaced by fresh draws.
+
+    Trials are drawn ``n`` at a time (indices 0…n−1, then n…2n−1, …, so one
+    compiled IK serves every round); the first ``n`` reachable ones, in index
+    order, are kept. Nothing unreachable is ever run silently: the rejected
+    indices and residuals are returned for the report.
+
+    Args:
+      plant: the MJX plant.
+      sample: ``sample(start, count)`` → `TrialParams` of trials start…start+count−1,
+        e.g. ``lambda s, c: sample_trials(seed, c, ranges, start=s)``.
+      n: trials wanted.
+      tol: largest accepted IK residual (m and rad).
+      max_rounds: draws of ``n`` before giving up.
+
+    Returns:
+      (trials, rejected): the batch (leading axis n) and a list of
+      ``(index, residual)`` of the trials replaced.
+
+    Raises:
+      ValueError: fewer than ``n`` reachable trials in ``max_rounds × n`` draws
+        (the trial ranges are too wide for this robot: narrow them, or
+        move the nominal grasp).
+    """
+    ik = jax.jit(jax.vmap(plant.solve_ik))
+    kept, rejected = [], []
+    for r in range(max_rounds):
+        tr = sample(r * n, n)
+        res = np.asarray(ik(tr)[1])
+        for i in range(n):
+            if res[i] <= tol:
+                if len(kept) < n:
+                    kept.append((tr, i))
+            else:
+                rejected.append((r * n + i, float(res[i])))
+        if len(kept) == n:
+            break
+    if len(kept) < n:
+        raise ValueError(
+            f"only {len(kept)} of {n} wanted trials are reachable by both arms after "
+            f"{max_rounds * n} draws ({len(rejected)} with IK residual > {tol}): narrow the "
+            f"trial ranges (pos_spread, rot_spread, offset_scale) or move the nominal grasp"
+        )
+    leaves = [jax.tree_util.tree_map(lambda x, i=i: x[i], tr) for tr, i in kept]
+    trials = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *leaves)
+    return trials, rejected
+
+
+__all__ = ["MJXPlant", "PlantState", "check_reachable", "reachable_trials"]

@@ -1,30 +1,27 @@
 <!--
-  Dual-arm robot with PR2-like 7-DOF arms holding a 2-DOF articulated object.
+  Dual-arm robot with PR2-like 7-DOF arms (robot only).
 
-  Index 1 (rod) is the RIGHT arm, index 2 (surface) the LEFT arm, as in
-  Almeida & Karayiannidis. Joint order in qpos: right arm (7), left arm (7),
-  object_slide, object_hinge. Units: SI, angles in radians.
+  The articulated object, the weld that closes the chain, the wrist
+  force/torque sensors and the solver options come from the scene builder
+  (jaxident.plants.scene.build), attached between the end-effector sites
+  r_ee (rod arm, index 1: the RIGHT arm) and l_ee (surface arm, index 2: the
+  LEFT arm), as in Almeida & Karayiannidis. Joint order in qpos: right arm
+  (7), left arm (7). Units: SI, angles in radians.
 
   Written from scratch for jaxident; only the kinematic dimensions follow the
   PR2 (shoulders 0.376 m apart, upper arm 0.4 m, forearm 0.321 m, joint limits).
 
   Joint servos: for every arm joint a position actuator (ctrl = the servo
-  reference q_ref, which the plant integrates from the commanded joint
+  set point q_ref, which the plant integrates from the commanded joint
   velocity) and a velocity actuator, the servo's derivative term (ctrl = the
   velocity fed forward; the plant sends 0 by default, so it damps the
   measured velocity only: see jaxident/plants/mjx.py for why).
   The arm links carry gravcomp (a PR2 has a spring counterbalance); the hands
-  and the object do not, so the wrist sensors feel their weight.
-
-  Contacts are disabled: the only constraints are the weld that closes the
-  chain (and joint limits), so one Newton iteration solves the constraint
-  problem and opt.iterations = 1 keeps MJX reverse-differentiable.
+  do not, so the wrist sensors (at the sites r_ft, l_ft) feel their weight.
 -->
 <mujoco model="dual_arm">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="0.0005" integrator="implicitfast" solver="Newton" iterations="1" ls_iterations="4" gravity="0 0 -9.81">
-    <flag contact="disable"/>
-  </option>
+  <option timestep="0.0005" gravity="0 0 -9.81"/>
 
   <visual>
     <global azimuth="150" elevation="-20"/>
@@ -49,17 +46,11 @@
     <default class="hand">
       <geom rgba="0.25 0.25 0.28 1"/>
     </default>
-    <default class="object">
-      <geom group="0"/>
-    </default>
     <default class="ft">
       <site type="box" size="0.004 0.045 0.045" rgba="0.9 0.2 0.2 0.6"/>
     </default>
     <default class="ee">
       <site type="sphere" size="0.01" rgba="1 0.5 0 0.8"/>
-    </default>
-    <default class="marker">
-      <site type="sphere" size="0.012" rgba="0 0.8 0.8 0.8"/>
     </default>
   </default>
 
@@ -158,30 +149,6 @@
                     <geom class="hand" type="box" pos="0.13 -0.025 0" size="0.025 0.006 0.01"/>
                     <site name="l_ft" class="ft"/>
                     <site name="l_ee" class="ee" pos="0.15 0 0"/>
-                    <!-- The articulated object. The surface link (index 2) is rigidly held by
-                         the left hand; its frame is the end-effector frame {h_e2}. The joint
-                         point r2_e2, the axes t_e2 and k_e2 and the rod's grasp are overwritten
-                         per trial (jaxident.models.trial_fields); the values here are the
-                         nominal object. -->
-                    <body name="surface" pos="0.15 0 0">
-                      <inertial pos="0 -0.075 0" mass="0.2" diaginertia="6e-4 1e-4 6e-4"/>
-                      <geom name="surface_stem" class="object" type="capsule" fromto="0 0 0 0 -0.15 0" size="0.008" rgba="0.8 0.6 0.3 1"/>
-                      <geom name="surface_plate" class="object" type="box" pos="0 -0.15 0" size="0.04 0.1 0.004" rgba="0.8 0.6 0.3 1"/>
-                      <!-- Carriage at the joint point p_c: translates along t. -->
-                      <body name="slider" pos="0 -0.15 0">
-                        <joint name="object_slide" type="slide" axis="0 1 0" damping="1.0"/>
-                        <inertial pos="0 0 0" mass="0.05" diaginertia="1e-5 1e-5 1e-5"/>
-                        <geom name="slider_geom" class="object" type="box" size="0.015 0.015 0.012" rgba="0.3 0.3 0.8 1"/>
-                        <!-- The rod link (index 1): turns about k at p_c; welded to the right hand. -->
-                        <body name="rod" pos="0 0 0">
-                          <joint name="object_hinge" type="hinge" axis="0 0 1" damping="0.05"/>
-                          <inertial pos="0.038942 -0.092106 0" mass="0.1" diaginertia="3e-4 3e-4 3e-4"/>
-                          <geom name="rod_geom" class="object" type="capsule" fromto="0 0 0 0.077884 -0.184212 0" size="0.01" rgba="0.2 0.7 0.3 1"/>
-                          <site name="joint_point" class="marker"/>
-                          <site name="rod_grasp" class="marker" pos="0.077884 -0.184212 0" quat="0.552531 0 0 0.833492"/>
-                        </body>
-                      </body>
-                    </body>
                   </body>
                 </body>
               </body>
@@ -191,11 +158,6 @@
       </body>
     </body>
   </worldbody>
-
-  <equality>
-    <!-- Closes the chain: the rod's grasp frame coincides with the right end-effector. -->
-    <weld name="rod_grasp_weld" site1="rod_grasp" site2="r_ee" solref="0.005 1" solimp="0.95 0.99 0.001"/>
-  </equality>
 
   <actuator>
     <position name="r_shoulder_pan_pos" joint="r_shoulder_pan_joint" kp="2000"/>
@@ -228,17 +190,8 @@
     <velocity name="l_wrist_roll_vel" joint="l_wrist_roll_joint" kv="1.5"/>
   </actuator>
 
-  <sensor>
-    <!-- Wrist force/torque sensors at the wrist flange (site *_ft, hand frame). MuJoCo
-         reports the interaction between the hand's subtree and its parent, in the site
-         frame; the plant rotates, re-references and compensates them (plants/mjx.py). -->
-    <force name="l_ft_force" site="l_ft"/>
-    <torque name="l_ft_torque" site="l_ft"/>
-    <force name="r_ft_force" site="r_ft"/>
-    <torque name="r_ft_torque" site="r_ft"/>
-  </sensor>
   <keyframe>
-    <!-- Both hands in front of the robot, at the nominal grasps of the nominal object. -->
-    <key name="home" qpos="-0.7557 0.0583 -1.8086 -1.4929 0.1778 -0.8483 1.2465 0.8161 0.0968 1.8070 -1.8882 -2.7501 -0.7216 1.2774 0 0" ctrl="-0.7557 0.0583 -1.8086 -1.4929 0.1778 -0.8483 1.2465 0.8161 0.0968 1.8070 -1.8882 -2.7501 -0.7216 1.2774 0 0 0 0 0 0 0 0 0 0 0 0 0 0"/>
+    <!-- Both hands in front of the robot, facing each other. -->
+    <key name="home" qpos="-0.7557 0.0583 -1.8086 -1.4929 0.1778 -0.8483 1.2465 0.8161 0.0968 1.8070 -1.8882 -2.7501 -0.7216 1.2774" ctrl="-0.7557 0.0583 -1.8086 -1.4929 0.1778 -0.8483 1.2465 0.8161 0.0968 1.8070 -1.8882 -2.7501 -0.7216 1.2774 0 0 0 0 0 0 0 0 0 0 0 0 0 0"/>
   </keyframe>
 </mujoco>
