@@ -142,7 +142,7 @@ class _Common:
         self.jax_plant = plant
         self.base = m
         self.ids = plant._ids
-        self.mids = self.ids.model
+        self.mids = self.ids  # the scene index table (scene.SceneIds)
         self.dt = float(plant.dt)
         self.substeps = int(plant.substeps)
         self.ff = float(plant.velocity_feedforward)

@@ -10,7 +10,6 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
-import pytest  # noqa: E402
 from mujoco import mjx  # noqa: E402
 
 from jaxident import models  # noqa: E402

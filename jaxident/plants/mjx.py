@@ -533,6 +533,9 @@ def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> 
         )
 
 
+_BATCH_IK: dict = {}  # plant → jit(vmap(solve_ik)), one compilation per plant
+
+
 def reachable_trials(plant: MJXPlant, sample, n: int, tol: float = 1e-3, max_rounds: int = 8):
     """``n`` trials that the reset IK reaches, unreachable ones replaced by fresh draws.
 
@@ -558,7 +561,9 @@ def reachable_trials(plant: MJXPlant, sample, n: int, tol: float = 1e-3, max_rou
         (the trial ranges are too wide for this robot: narrow them, or
         move the nominal grasp).
     """
-    ik = jax.jit(jax.vmap(plant.solve_ik))
+    if plant not in _BATCH_IK:
+        _BATCH_IK[plant] = jax.jit(jax.vmap(plant.solve_ik))
+    ik = _BATCH_IK[plant]
     kept, rejected = [], []
     for r in range(max_rounds):
         tr = sample(r * n, n)

@@ -289,7 +289,7 @@ def default_servo_gains(
     d.qpos[qa] = q
     mujoco.mj_forward(r, d)
     M = np.zeros((r.nv, r.nv))
-    mujoco.mj_fullM(r, M, d.qM)
+    mujoco.mj_fullM(r, d, M)
     dof = [int(r.jnt_dofadr[r.joint(n).id]) for n in joints]
     Mii = np.diag(M)[dof]
     return Mii * omega**2, 2 * zeta * Mii * omega

@@ -1,0 +1,107 @@
+"""The paper's experiments on a second robot of other kinematics (slow).
+
+The robot (``tests/robots/six_dof_pair.xml``): two 6-joint arms on separate
+pedestals, with its own servos; its nominal grasp is found by the scene
+builder (no hand-written poses). 40 trials per scenario, 30 s, paper gains,
+seed 0. Bars (mean at 25 s, as tests/test_accuracy.py on the analytic plant):
+
+| scenario              | bar          |
+|-----------------------|--------------|
+| translational         | θ_t ≤ 0.045  |
+| rotational            | θ_k ≤ 0.04   |
+| simultaneous          | θ_k ≤ 0.05   |
+| simultaneous_true_pc  | θ_t ≤ 0.045  |
+
+and every trial finite; joint-limit hits and rejected (unreachable) trials
+are printed. ``JAXIDENT_ROBOT_SCENARIOS=a,b`` runs a subset (the four take
+~10 min on 2 CPU cores).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_cpu_enable_concurrency_optimized_scheduler=false")
+
+import pathlib  # noqa: E402
+import time  # noqa: E402
+
+import pytest  # noqa: E402
+
+from jaxident import report, runner, validation  # noqa: E402
+from jaxident.plants.mjx import MJXPlant, reachable_trials  # noqa: E402
+from jaxident.rollout import Horizon  # noqa: E402
+from jaxident.scenarios import get_scenario  # noqa: E402
+from jaxident.trials import sample_trials  # noqa: E402
+from jaxident.types import paper_gains  # noqa: E402
+
+pytestmark = pytest.mark.slow
+
+ROBOT = pathlib.Path(__file__).parent / "robots" / "six_dof_pair.xml"
+SITES = dict(rod_site="a_tcp", surface_site="b_tcp")
+SENSOR_SITES = dict(rod_ft_site="a_flange", surface_ft_site="b_flange")
+
+_N_TRIALS = 40
+_HORIZON_S = 30.0
+_SEED = 0
+_BARS = {
+    "translational": ("theta_t", 0.045),
+    "rotational": ("theta_k", 0.04),
+    "simultaneous": ("theta_k", 0.05),
+    "simultaneous_true_pc": ("theta_t", 0.045),
+}
+
+
+def second_robot_plant(**options) -> MJXPlant:
+    return MJXPlant.from_robot(ROBOT, **SITES, scene_options=SENSOR_SITES, **options)
+
+
+def study(plant: MJXPlant, names, n_trials: int, horizon_s: float, seed: int):
+    """Summaries per scenario, the rejected trials per scenario and the wall time."""
+    ranges = plant.trial_ranges()
+    runs, rejected = [], {}
+    for name in names:
+        sc = get_scenario(name)
+
+        def sample(start, count, sc=sc):
+            return sample_trials(seed, count, ranges, 0.15, sc.translate, sc.rotate, start=start)
+
+        trials, rej = reachable_trials(plant, sample, n_trials)
+        validation.check_trials(trials)
+        runs.append((sc, trials))
+        rejected[name] = rej
+    results, wall = runner.run_scenarios(plant, paper_gains(), runs, Horizon(horizon_s))
+    out = {}
+    for (sc, _), (trace, finite) in zip(runs, results, strict=True):
+        out[sc.name] = report.scenario_summary(sc, trace, finite, wall)
+    return out, rejected, wall
+
+
+def test_second_robot_meets_the_paper_bars():
+    names = os.environ.get("JAXIDENT_ROBOT_SCENARIOS", ",".join(_BARS)).split(",")
+    t0 = time.perf_counter()
+    plant = second_robot_plant()
+    print(f"\nscene + nominal search + plant: {time.perf_counter() - t0:.1f} s")
+    summaries, rejected, wall = study(plant, names, _N_TRIALS, _HORIZON_S, _SEED)
+    print(f"{len(names)} scenarios × {_N_TRIALS} trials × {_HORIZON_S:g} s: {wall:.1f} s")
+    failures = []
+    for name in names:
+        s = summaries[name]
+        metric, bar = _BARS[name]
+        value = s[metric]["at_25s"]["mean"]
+        hits = s["joint_limits"]["hit_trials"]
+        print(
+            f"  {name}: {metric}@25s = {value:.4f} (bar {bar}); "
+            + ", ".join(
+                f"{k}@25s={s[k]['at_25s']['mean']:.4f}"
+                for k in ("theta_t", "theta_k", "pc_error")
+                if s[k] is not None
+            )
+            + f"; all finite {s['all_finite']}; joint-limit hits {hits}; "
+            f"rejected unreachable {len(rejected[name])}"
+        )
+        if not s["all_finite"]:
+            failures.append(f"{name}: non-finite trials")
+        if not value <= bar:
+            failures.append(f"{name}: {metric} {value:.4f} > {bar}")
+    assert not failures, failures
