@@ -51,8 +51,8 @@ def test_wheel_ships_the_model_directory():
 
     repo = pathlib.Path(models.__file__).resolve().parents[1]
     cfg = tomllib.loads((repo / "pyproject.toml").read_text())["tool"]["setuptools"]
-    assert cfg["package-dir"]["jaxident.models_data"] == "models"
-    assert "*.xml" in cfg["package-data"]["jaxident.models_data"]
+    assert cfg["package-dir"]["jaxident.mjcf"] == "models"
+    assert "*.xml" in cfg["package-data"]["jaxident.mjcf"]
 
 
 def test_home_keyframe_closes_the_chain():

@@ -89,9 +89,11 @@ def test_second_robot_meets_the_paper_bars():
         s = summaries[name]
         metric, bar = _BARS[name]
         value = s[metric]["at_25s"]["mean"]
+        median, worst = s[metric]["at_25s"]["median"], s[metric]["at_25s"]["max"]
         hits = s["joint_limits"]["hit_trials"]
         print(
-            f"  {name}: {metric}@25s = {value:.4f} (bar {bar}); "
+            f"  {name}: {metric}@25s = {value:.4f} (bar {bar}, median {median:.4f}, "
+            f"max {worst:.4f}); "
             + ", ".join(
                 f"{k}@25s={s[k]['at_25s']['mean']:.4f}"
                 for k in ("theta_t", "theta_k", "pc_error")

@@ -198,3 +198,31 @@ def test_too_few_joints(tmp_path):
 def test_no_reachable_pose_names_the_constraint(search, failed):
     with pytest.raises(ValueError, match=r"no reachable nominal object pose.*" + failed):
         scene.build(ROBOT, **SITES, search=dict(n_candidates=8, **search))
+
+
+@pytest.mark.slow  # compiles the vmapped IK on its own (~40 s on 2 cores)
+def test_unreachable_trials_are_replaced_and_counted(second):
+    from jaxident.plants.mjx import reachable_trials
+
+    plant = MJXPlant.create(second[0].model, settle_steps=0)
+    ranges = plant.trial_ranges()
+
+    def sample(start, count):
+        tr = sample_trials(5, count, ranges, start=start)
+        far = (np.arange(start, start + count) == 1)[:, None] * np.asarray([1.5, 0.0, 0.0])
+        return tr._replace(p_e2=tr.p_e2 + far.astype(np.float32))  # trial 1 out of reach
+
+    trials, rejected = reachable_trials(plant, sample, 4)
+    assert [i for i, _ in rejected] == [1] and rejected[0][1] > 1e-3
+    expect = sample_trials(5, 8, ranges)
+    for got, want in zip((0, 1, 2, 3), (0, 2, 3, 4), strict=True):
+        assert np.array_equal(np.asarray(trials.p_e2[got]), np.asarray(expect.p_e2[want]))
+    with pytest.raises(ValueError, match=r"only 0 of 4 wanted trials are reachable"):
+        reachable_trials(
+            plant,
+            lambda s, c: sample_trials(5, c, ranges, start=s)._replace(
+                p_e2=sample_trials(5, c, ranges, start=s).p_e2 + 2.0
+            ),
+            4,
+            max_rounds=1,
+        )

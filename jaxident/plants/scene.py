@@ -166,7 +166,7 @@ def robot_path() -> pathlib.Path:
     repo_file = pathlib.Path(__file__).resolve().parents[2] / "models" / ROBOT_FILE
     if repo_file.is_file():
         return repo_file
-    packaged = resources.files("jaxident.models_data") / ROBOT_FILE
+    packaged = resources.files("jaxident.mjcf") / ROBOT_FILE
     with resources.as_file(packaged) as p:
         return pathlib.Path(p)
 
