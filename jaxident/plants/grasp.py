@@ -117,7 +117,11 @@ def solve_ik(arms: _Arms, nom: Nominal, seed: np.ndarray, iters: int = IK_ITERS)
             J = arms.jac(d, arm)
             Jp = J.T @ np.linalg.inv(J @ J.T + IK_DAMPING * np.eye(6))
             qa = arms.split(q)[arm]
-            dq.append(Jp @ e + (np.eye(arms.n[arm]) - Jp @ J) @ (NULL_GAIN * (seeds[arm] - qa)))
+            if arms.n[arm] > 6:  # null-space pull only where there is a null space
+                null = np.eye(arms.n[arm]) - Jp @ J
+                dq.append(Jp @ e + null @ (NULL_GAIN * (seeds[arm] - qa)))
+            else:
+                dq.append(Jp @ e)
         q = np.clip(q + np.concatenate(dq), np.concatenate(arms.lo), np.concatenate(arms.hi))
     d = arms.fk(q)
     err = []

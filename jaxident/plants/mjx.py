@@ -375,7 +375,8 @@ class MJXPlant:
         Targets: surface end-effector at (p_e2, R_e2); rod end-effector at
         orientation R_e1 and position p_c − R_e1 r1_e1 with p_c = p_e2 +
         R_e2 r2_e2 (eq. (1)). Damped least squares from the ``home`` posture,
-        with a null-space pull towards it, clipped to the joint limits.
+        with a null-space pull towards it for arms of more than 6 joints,
+        clipped to the joint limits.
 
         Returns:
           q: shape (n,), ``[q1; q2]``.
@@ -410,8 +411,12 @@ class MJXPlant:
                 JJt = J @ J.T + self.ik_damping * jnp.eye(6, dtype=dtype)
                 Jp = J.T @ jnp.linalg.solve(JJt, jnp.eye(6, dtype=dtype))
                 sl = self._arm(arm)
-                null = jnp.eye(sl.stop - sl.start, dtype=dtype) - Jp @ J
-                dq.append(Jp @ e + null @ (0.2 * (q_home[sl] - q[sl])))
+                n_arm = sl.stop - sl.start
+                if n_arm > 6:  # redundant: pull towards home in the null space
+                    null = jnp.eye(n_arm, dtype=dtype) - Jp @ J
+                    dq.append(Jp @ e + null @ (0.2 * (q_home[sl] - q[sl])))
+                else:  # no null space (the damped I − J⁺J would bias the solution)
+                    dq.append(Jp @ e)
             return jnp.clip(q + jnp.concatenate(dq), lo, hi).astype(q.dtype)
 
         q = jax.lax.fori_loop(0, self.ik_iters, body, q_home)
