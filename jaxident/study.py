@@ -97,7 +97,7 @@ def settings_for(
     segment_s: float | None = None,
     report_s: float = report.REPORT_TIME_S,
     record_hz: float = 100.0,
-    robot: str | None = None,
+    robot: list | None = None,
     loop: str = DEFAULT_LOOP,
     max_force: float | None = None,
 ) -> dict:

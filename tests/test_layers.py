@@ -23,8 +23,8 @@ PKG = Path(__file__).resolve().parents[1] / "jaxident"
 
 LAYERS = {
     0: ["types", "geometry", "smallmat", "scenarios", "jaxconfig", "stats", "progress"],
-    1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials", "models"],
-    2: ["controller", "plants", "metrics"],
+    1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials"],
+    2: ["controller", "plants", "metrics", "models"],
     3: ["rollout"],
     4: ["runner", "report", "gains_io", "alpha_study", "tuning", "study", "replay", ""],
     5: ["testing"],

@@ -21,6 +21,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         description=alpha_study.__doc__.splitlines()[0],
     )
     options.add_plant(p, "mjx")
+    options.add_robot(p)
     options.add_loop(p)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
@@ -51,7 +52,8 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     sc = get_scenario(args.scenario).with_loop(args.loop, args.max_force)
-    plant, ranges = make_plant(args.plant, None, 1)
+    robot = options.robot_file(args.robot)
+    plant, ranges = make_plant(args.plant, None, 1, robot, args.rod_site, args.surface_site)
     validation.check_gains(gains)
     trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
     grid_alphas = np.linspace(0.0, 1.0, args.points).tolist()

@@ -48,6 +48,33 @@ def add_plant(p: argparse.ArgumentParser, default: str = "analytic") -> None:
     )
 
 
+def add_robot(p: argparse.ArgumentParser) -> None:
+    """``--robot PATH --rod-site NAME --surface-site NAME`` (README, "Your robot")."""
+    p.add_argument(
+        "--robot",
+        type=Path,
+        default=None,
+        help="robot MJCF for --plant mjx (default: the packaged PR2-like robot)",
+    )
+    p.add_argument("--rod-site", default=None, help="end-effector site of the rod arm")
+    p.add_argument("--surface-site", default=None, help="end-effector site of the surface arm")
+
+
+def robot_file(path: Path | None, option: str = "--robot") -> Path | None:
+    """A robot MJCF the user named: it must be a readable file (None passes)."""
+    if path is None:
+        return None
+    path = Path(path)
+    fix = f"give {option} the path of a MuJoCo XML file"
+    if not path.exists():
+        raise UsageError(f"{option} {path}: no such file; {fix}")
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: is a directory; {fix}")
+    if not os.access(path, os.R_OK):
+        raise UsageError(f"{option} {path}: is not readable; {fix}")
+    return path
+
+
 def add_loop(p: argparse.ArgumentParser) -> None:
     """``--loop {paper,safe,robust}`` and ``--max-force N`` (docs/ALGORITHM.md §2.5–2.6)."""
     from jaxident.scenarios import DEFAULT_LOOP, LOOPS

@@ -22,6 +22,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
         "summary.json, summary.md and one PNG per scenario into --out.",
     )
     options.add_plant(r)
+    options.add_robot(r)
     options.add_loop(r)
     r.add_argument(
         "--trials",
@@ -101,7 +102,10 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
-    plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
+    robot = options.robot_file(args.robot)
+    plant, ranges = make_plant(
+        args.plant, args.control_hz, args.sensors, robot, args.rod_site, args.surface_site
+    )
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
     validation.check_rates(plant.dt, horizon.seconds, horizon.record_hz)

@@ -38,11 +38,7 @@ def add_parser(sub) -> None:
     )
     options.add_plant(s)
     options.add_loop(s)
-    s.add_argument(
-        "--robot",
-        default=None,
-        help="robot model for the mjx plant (not available yet: the built-in dual arm)",
-    )
+    options.add_robot(s)
     s.add_argument(
         "--scenarios", default=DEFAULT_SCENARIOS, help="comma-separated (default: %(default)s)"
     )
@@ -129,11 +125,12 @@ def run_study(args) -> int:
     from jaxident.jaxconfig import enable_compilation_cache
     from jaxident.plants.factory import make_plant
 
-    if args.robot is not None:
-        raise ValueError("--robot is not available yet; leave it out (the built-in dual arm)")
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    plant, ranges = make_plant(args.plant, args.control_hz, args.sensors)
+    robot = options.robot_file(args.robot)
+    plant, ranges = make_plant(
+        args.plant, args.control_hz, args.sensors, robot, args.rod_site, args.surface_site
+    )
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if not names:
         raise ValueError("--scenarios is empty")
@@ -150,7 +147,7 @@ def run_study(args) -> int:
         chunk=args.chunk,
         segment_s=args.segment_s,
         report_s=min(args.report_time, args.horizon),
-        robot=args.robot,
+        robot=None if robot is None else [str(robot), args.rod_site, args.surface_site],
         loop=args.loop,
         max_force=args.max_force,
     )
@@ -175,7 +172,9 @@ def run_replay(args) -> int:
     options.existing_dir(args.dir, "DIR", "a study directory")
     enable_compilation_cache()
     st = study.load_settings(args.dir)
-    plant, ranges = make_plant(st["plant"], st["control_hz"], st["sensors"])
+    plant, ranges = make_plant(
+        st["plant"], st["control_hz"], st["sensors"], *(st.get("robot") or (None, None, None))
+    )
     got = replay.replay(
         args.dir, plant, ranges, args.scenario, args.index, args.seed, args.record_hz
     )

@@ -29,6 +29,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         "DIR/loss_curve.png and a before/after figure, and checkpoints every step.",
     )
     options.add_plant(p, d.plant)
+    options.add_robot(p)
     options.add_loop(p)
     p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
     p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
@@ -129,6 +130,9 @@ def config_from_args(args) -> TuneConfig:
         loss=loss,
         loop=args.loop,
         max_force=args.max_force,
+        robot=None if args.robot is None else str(options.robot_file(args.robot)),
+        rod_site=args.rod_site,
+        surface_site=args.surface_site,
     )
 
 
@@ -160,7 +164,7 @@ def run(args) -> int:
     cfg = config_from_args(args)
     out = run_directory(args)
     enable_compilation_cache()
-    plant, ranges = make_plant(cfg.plant, cfg.control_hz, cfg.sensors)
+    plant, ranges = make_plant(cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args())
     Horizon(cfg.horizon, cfg.record_hz).layout(plant.dt)  # fail early on bad rates
     print(
         f"tuning {', '.join(cfg.free)} on {cfg.scenario} ({cfg.plant} plant): {cfg.steps} steps "

@@ -8,7 +8,14 @@ from jaxident.trials import TrialRanges
 PLANTS = ("analytic", "mjx")
 
 
-def make_plant(name: str, control_hz: float | None = None, sensors: int = 1):
+def make_plant(
+    name: str,
+    control_hz: float | None = None,
+    sensors: int = 1,
+    robot=None,
+    rod_site: str | None = None,
+    surface_site: str | None = None,
+):
     """The plant called ``name`` and its `TrialRanges`.
 
     Args:
@@ -16,6 +23,8 @@ def make_plant(name: str, control_hz: float | None = None, sensors: int = 1):
       control_hz: control rate (default: 1000 Hz on the analytic plant, the
         MJX plant's own default on mjx).
       sensors: wrist force/torque sensors, 1 or 2.
+      robot, rod_site, surface_site: a robot MJCF and its end-effector sites
+        (mjx only; `MJXPlant.from_robot`); None: the packaged robot.
 
     Returns:
       ``(plant, ranges)``.
@@ -23,6 +32,8 @@ def make_plant(name: str, control_hz: float | None = None, sensors: int = 1):
     Raises:
       ValueError: for an unknown name.
     """
+    if name != "mjx" and (robot, rod_site, surface_site) != (None, None, None):
+        raise ValueError("--robot, --rod-site and --surface-site need --plant mjx")
     if name == "analytic":
         from jaxident.plants.analytic import AnalyticPlant
 
@@ -33,6 +44,9 @@ def make_plant(name: str, control_hz: float | None = None, sensors: int = 1):
         from jaxident.plants.mjx import MJXPlant
 
         kw = {} if control_hz is None else {"dt": 1.0 / control_hz}
-        plant = MJXPlant.create(n_sensors=sensors, **kw)
+        if (robot, rod_site, surface_site) == (None, None, None):
+            plant = MJXPlant.create(n_sensors=sensors, **kw)
+        else:
+            plant = MJXPlant.from_robot(robot, rod_site, surface_site, n_sensors=sensors, **kw)
         return plant, plant.trial_ranges()
     raise ValueError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")

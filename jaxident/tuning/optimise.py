@@ -55,6 +55,13 @@ class TuneConfig:
     start_gains: dict | None = None  # gains_json of where to start; None: the paper's
     loop: str = "safe"  # scenarios.LOOPS; a run saved before loops existed used "paper"
     max_force: float | None = None  # force limit of the references [N] (ALGORITHM.md §2.6)
+    robot: str | None = None  # robot MJCF of the mjx plant (None: the packaged robot)
+    rod_site: str | None = None
+    surface_site: str | None = None
+
+    def robot_args(self) -> tuple:
+        """(robot, rod_site, surface_site) for `plants.factory.make_plant`."""
+        return self.robot, self.rod_site, self.surface_site
 
     def scenario_object(self):
         """The `Scenario` this run tunes on: its name, with the loop and force limit."""
