@@ -112,6 +112,7 @@ def test_default_servos_are_added(tmp_path, second):
     assert np.all(got > 0) and np.allclose(-m.actuator_biasprm[ids.pos_act[:6], 1], got)
 
 
+@pytest.mark.slow  # a second MJX compilation (~1 min): CI runs it with the slow set
 def test_second_robot_plant_resets_closed(second):
     plant = MJXPlant.create(second[0].model, settle_steps=0, sigma_f=0.0, sigma_tau=0.0)
     assert plant.n_joints == 12

@@ -182,6 +182,7 @@ def test_other_settings_are_refused_naming_them(tmp_path):
         study.prepare(tmp_path, _settings(gains=ji.paper_gains()._replace(gamma_k=50.0)))
 
 
+@pytest.mark.slow  # compiles the memory analysis at two batch sizes
 def test_auto_chunk_from_memory_analysis_is_capped():
     sc, h = ji.get_scenario("rotational"), ji.Horizon(0.5)
     seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
@@ -244,6 +245,7 @@ def test_killed_study_resumes_to_the_same_summary_bit_for_bit(tmp_path):
     assert other.returncode == 2 and "seed: 5 → 6" in other.stderr, other.stderr[-2000:]
 
 
+@pytest.mark.slow  # compiles the full-rate replay
 def test_replay_equals_the_study_trial(tmp_path):
     from jaxident import replay
 
