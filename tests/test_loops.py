@@ -104,25 +104,29 @@ def test_with_loop_checks_its_arguments():
     assert sc == sc.with_loop("safe")  # the default scenarios are the safe loop
 
 
-@pytest.mark.slow
-def test_loop_flags_as_data_match_static_flags():
-    """A mixed batch (flags as per-trial data) runs each loop as its static scenario does."""
-    plant, gains, horizon = AnalyticPlant(), ji.paper_gains(), ji.Horizon(1.0)
-    base = ji.get_scenario("rotational")
-    scs = [base.with_loop("paper"), base.with_loop("robust", max_force=3.0)]
-    trials = ji.sample_trials(3, 2, estimate_t=False, estimate_k=True)
-    runs = [(sc, trials) for sc in scs]
-    mixed, _ = runner.run_scenarios(plant, gains, runs, horizon)
-    for (trace, _), sc in zip(mixed, scs, strict=True):
-        alone, _, _ = runner.run(plant, gains, trials, sc, horizon)
-        np.testing.assert_allclose(trace.theta_k, alone.theta_k, atol=1e-5)
-        np.testing.assert_allclose(trace.force_peak, alone.force_peak, atol=2e-3)
-    assert not np.allclose(mixed[0][0].force_peak, mixed[1][0].force_peak, atol=1e-2)
-    data = ScenarioData.stack(scs, [1, 1])
-    assert data.max_force.tolist() == [np.inf, 3.0] and data.rotation_force_loop.tolist() == [
-        False,
-        True,
-    ]
+@pytest.mark.parametrize("loop", [("paper", None), ("safe", None), ("robust", 4.0)])
+def test_loop_flags_as_data_match_static_flags(loop):
+    """One control step with the flags as per-trial data (mixed batches) equals the static one."""
+    plant, gains = AnalyticPlant(), ji.paper_gains()
+    sc = ji.get_scenario("rotational").with_loop(*loop)
+    trials = ji.sample_trials(3, 3, estimate_t=False, estimate_k=True)
+
+    def inputs(trial):
+        meas = plant.measure(plant.reset(trial))
+        # A 3 N push, so a 4 N limit is inside its ramp (0.6 … 0.9 of the limit).
+        meas = meas._replace(f=meas.f + jnp.asarray([3.0, 0.0, 0.0]))
+        return controller.init(meas, trial.init), meas
+
+    state, meas = jax.vmap(inputs)(trials)
+    data = ScenarioData.stack([sc], [3])
+    static = jax.vmap(lambda s, m: controller.step(gains, s, m, sc, plant.dt))(state, meas)
+    as_data = jax.vmap(lambda s, m, d: controller.step(gains, s, m, d, plant.dt))(state, meas, data)
+    leaves = zip(jax.tree_util.tree_leaves(static), jax.tree_util.tree_leaves(as_data), strict=True)
+    for a, b in leaves:
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-6)
+    if loop[1] is not None:
+        scale = controller.force_limit_scale(meas.f[0], loop[1])
+        assert 0.0 < float(scale) < 1.0  # the limit acts in this step
 
 
 @pytest.mark.slow
