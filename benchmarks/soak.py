@@ -20,11 +20,10 @@ import jax
 import numpy as np
 
 from benchmarks.common import environment, write_json
-from jaxident import runner
+from jaxident import runner, stats
 from jaxident.gains_io import load_gains
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.plants.factory import make_plant
-from jaxident.report import LIMIT_HIT_MARGIN
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import sample_trials
@@ -50,34 +49,24 @@ def reachable(plant, trials, tol: float = 1e-3, chunk: int = 4096) -> np.ndarray
 
 
 def tail_table(trace, finite, quantities) -> dict:
-    """Final-error tails, worse-than-start, non-finite and limit trials, peak quantiles."""
-    q = lambda x, p: float(np.nanpercentile(x, p))
+    """Final-error distributions, worse-than-start, non-finite and limit trials, peaks."""
     out = {}
     worse_any = np.zeros(finite.shape, bool)
     for name in quantities:
         x = np.asarray(getattr(trace, name))
-        final, start = x[:, -1], x[:, 0]
-        worse = ~(final <= start)
+        worse = ~(x[:, -1] <= x[:, 0])
         worse_any |= worse
-        mean = float(np.nanmean(final))
-        out[name] = dict(
-            mean=mean,
-            p95=q(final, 95),
-            p99=q(final, 99),
-            max=float(np.nanmax(final)),
-            p99_over_mean=q(final, 99) / mean if mean > 0 else None,
-            worse_than_start=float(np.mean(worse)),
-        )
+        d = stats.distribution(x[:, -1]) or {k: float("nan") for k in ("mean", "p95", "p99", "max")}
+        d["p99_over_mean"] = d["p99"] / d["mean"] if d["mean"] > 0 else None
+        out[name] = {**d, "worse_than_start": float(np.mean(worse))}
     margin = np.asarray(trace.limit_margin).min(axis=1)
-    fpk = np.asarray(trace.force_peak).max(axis=1)
-    qpk = np.asarray(trace.qdot_peak).max(axis=1)
     out["worse_than_start_any"] = float(np.mean(worse_any))
     out["worse_than_start_trials"] = np.nonzero(worse_any)[0].tolist()[:50]
     out["non_finite_trials"] = np.nonzero(~finite)[0].tolist()
-    out["limit_hit_trials"] = np.nonzero(~(margin >= LIMIT_HIT_MARGIN))[0].tolist()
+    out["limit_hit_trials"] = np.nonzero(~(margin >= stats.LIMIT_HIT_MARGIN))[0].tolist()
     out["min_limit_margin"] = float(np.nanmin(margin))
-    out["peak_force"] = {f"p{p}": q(fpk, p) for p in (50, 95, 99)} | {"max": float(np.nanmax(fpk))}
-    out["peak_qdot"] = {f"p{p}": q(qpk, p) for p in (50, 95, 99)} | {"max": float(np.nanmax(qpk))}
+    out["peak_force"] = stats.distribution(np.asarray(trace.force_peak).max(axis=1))
+    out["peak_qdot"] = stats.distribution(np.asarray(trace.qdot_peak).max(axis=1))
     return out
 
 

@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxident import adaptive, ects, kalman
-from jaxident.geometry import safe_norm, unit
+from jaxident.geometry import safe_norm, smoothstep, unit
 from jaxident.scenarios import Scenario, select
 from jaxident.smallmat import matmul as mm
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
@@ -50,8 +50,7 @@ def force_limit_scale(f: Array, max_force) -> Array:
     finite = jnp.isfinite(limit)
     limit = jnp.where(finite, limit, 1.0)
     f_max = jnp.max(safe_norm(f))
-    x = jnp.clip((0.9 * limit - f_max) / (0.3 * limit), 0.0, 1.0)
-    return jnp.where(finite, x * x * (3.0 - 2.0 * x), 1.0)
+    return jnp.where(finite, smoothstep((0.9 * limit - f_max) / (0.3 * limit)), 1.0)
 
 
 def step(

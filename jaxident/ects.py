@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxident import smallmat
-from jaxident.geometry import skew
+from jaxident.geometry import skew, smoothstep
 
 Array = jax.Array
 
@@ -110,8 +110,7 @@ def limit_weights(q: Array, q_lo: Array, q_hi: Array, width: float) -> Array:
     lo = jnp.where(finite, q_lo, -1.0)
     hi = jnp.where(finite, q_hi, 1.0)
     margin = jnp.minimum(q - lo, hi - q) / (hi - lo)
-    x = jnp.clip(margin / width, 0.0, 1.0)
-    w = jnp.maximum(x * x * (3.0 - 2.0 * x), 1e-3)
+    w = jnp.maximum(smoothstep(margin / width), 1e-3)
     return jnp.where(finite, w, 1.0)
 
 

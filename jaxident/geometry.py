@@ -56,6 +56,12 @@ def angle(a: Array, b: Array) -> Array:
     return jnp.arctan2(safe_norm(jnp.cross(a, b)), jnp.sum(a * b, -1))
 
 
+def smoothstep(x: Array) -> Array:
+    """x²(3 − 2x) of x clipped to [0, 1]: 0 → 1 with zero slope at both ends."""
+    x = jnp.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 def so3_exp(w: Array) -> Array:
     """Rotation matrix exp(S(w)) by Rodrigues' formula, smooth at w = 0.
 
