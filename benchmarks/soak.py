@@ -25,7 +25,7 @@ from jaxident.gains_io import load_gains
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon
-from jaxident.scenarios import get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS, get_scenario
 from jaxident.trials import sample_trials
 
 QUANTITIES = {
@@ -80,7 +80,7 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=float, default=30.0)
     p.add_argument("--initial-error", type=float, default=0.15)
     p.add_argument("--gains", type=Path, default=None)
-    p.add_argument("--loop", default="paper", help="loop variant (scenarios.LOOPS)")
+    p.add_argument("--loop", default=DEFAULT_LOOP, choices=sorted(LOOPS), help="loop variant")
     p.add_argument("--max-force", type=float, default=None)
     p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxident import adaptive, ects, kalman
 from jaxident.geometry import safe_norm, smoothstep, unit
-from jaxident.scenarios import Scenario, select
+from jaxident.scenarios import Scenario, both_dof, select
 from jaxident.smallmat import matmul as mm
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
 
@@ -83,11 +83,18 @@ def step(
     )
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
-    phase = jnp.sin(2.0 * jnp.pi * scenario.freq_hz * state.time)
+    # In runs of both DOF, ω_d may run at another frequency than v_d (§2.7).
+    ratio = select(
+        both_dof(scenario), lambda: jnp.asarray(scenario.w_freq_ratio), lambda: jnp.ones(())
+    )
+    omega = 2.0 * jnp.pi * scenario.freq_hz
+    phase = jnp.sin(omega * state.time)
+    w_phase = jnp.sin(omega * ratio * state.time)
     if scenario.max_force is not None:
-        phase = phase * force_limit_scale(meas.f, scenario.max_force)
+        scale = force_limit_scale(meas.f, scenario.max_force)
+        phase, w_phase = phase * scale, w_phase * scale
     v_d = scenario.v_amp * phase
-    w_d = scenario.w_amp * phase
+    w_d = scenario.w_amp * w_phase
 
     # Surface-sensor wrench in {h_e2}; the torque explained by (9) at the
     # current joint estimate is removed (docs/ALGORITHM.md §2.4).

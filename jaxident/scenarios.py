@@ -22,7 +22,7 @@ class Scenario:
       rotate: command ω_r = R_e2 ω_ref, eq. (17), and estimate k with (18).
       v_amp: amplitude of the v_d sinusoid [m/s].
       w_amp: amplitude of the ω_d sinusoid [rad/s].
-      freq_hz: frequency of both sinusoids.
+      freq_hz: frequency of the v_d sinusoid (and of ω_d, see ``w_freq_ratio``).
       oracle_pc: diagnostic only: hand the true joint location to the
         controller instead of the filter's estimate. Never a default.
       null_eps: regularisation ε of the null-space projector's inverse
@@ -37,6 +37,12 @@ class Scenario:
         by its distance to its nearer limit over this last fraction of its
         range (a weighted damped least squares, docs/ALGORITHM.md §2.5);
         None: the paper's unweighted step.
+      w_freq_ratio: in runs that translate and rotate, the frequency of ω_d
+        over that of v_d (docs/ALGORITHM.md §2.7). 1: the paper's common
+        frequency, with which the rotation's disturbance (19) of the force
+        loop correlates with v_d and biases t̂ through (16); 2 (default):
+        the two are orthogonal over each v_d period. Ignored in runs that
+        only translate or only rotate.
       loop: name of the loop variant these flags came from (see `LOOPS`);
         the defaults are the ``"safe"`` loop.
     """
@@ -52,6 +58,7 @@ class Scenario:
     rotation_force_loop: bool = False
     max_force: float | None = None
     limit_width: float | None = 0.1
+    w_freq_ratio: float = 2.0
     loop: str = "safe"
 
     def with_loop(self, loop: str, max_force: float | None = None) -> Scenario:
@@ -68,11 +75,14 @@ class Scenario:
 # λ (float32 resolves it near a singularity) and the DLS step weighs joints
 # down over the last 10 % of their range, so the arms stay off their limits;
 # away from limits and singularities it is the paper's step. "robust": safe,
+# In runs that translate and rotate at once, "safe" and "robust" also run ω_d
+# at twice the frequency of v_d (ALGORITHM.md §2.7), so that the disturbance
+# (19) does not bias t̂; one-DOF runs are the paper's there. "robust": safe,
 # plus the force loop (15) in rotation-only runs (bounded contact force).
 LOOPS = {
-    "paper": dict(null_eps=1e-9, rotation_force_loop=False, limit_width=None),
-    "safe": dict(null_eps=1e-4, rotation_force_loop=False, limit_width=0.1),
-    "robust": dict(null_eps=1e-4, rotation_force_loop=True, limit_width=0.1),
+    "paper": dict(null_eps=1e-9, rotation_force_loop=False, limit_width=None, w_freq_ratio=1.0),
+    "safe": dict(null_eps=1e-4, rotation_force_loop=False, limit_width=0.1, w_freq_ratio=2.0),
+    "robust": dict(null_eps=1e-4, rotation_force_loop=True, limit_width=0.1, w_freq_ratio=2.0),
 }
 DEFAULT_LOOP = "safe"
 
@@ -113,6 +123,7 @@ class ScenarioData(NamedTuple):
     rotation_force_loop: jax.Array  # bool
     max_force: jax.Array  # inf: no limit
     limit_width: jax.Array  # 0: no joint weighting
+    w_freq_ratio: jax.Array
 
     @staticmethod
     def stack(scenarios: Sequence[Scenario], counts: Sequence[int]) -> ScenarioData:
@@ -137,6 +148,7 @@ class ScenarioData(NamedTuple):
             limit_width=jnp.asarray(
                 np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
             ),
+            w_freq_ratio=rep("w_freq_ratio", np.float32),
         )
 
 
@@ -150,3 +162,12 @@ def select(flag, on_true, on_false):
         return on_true() if flag else on_false()
     a, b = on_true(), on_false()
     return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+
+def both_dof(scenario):
+    """Whether the run translates and rotates at once (a bool, or a per-trial array)."""
+    if isinstance(scenario.translate, (bool, np.bool_)) and isinstance(
+        scenario.rotate, (bool, np.bool_)
+    ):
+        return bool(scenario.translate and scenario.rotate)
+    return jnp.logical_and(scenario.translate, scenario.rotate)

@@ -7,10 +7,13 @@ Mean over 40 trials at 25 s (sample 2500 of a 30 s trace at 100 Hz), seeds
 |-----------------------|----------------------------------------------------|
 | translational         | θ_t ≤ 0.045, pc_error < initial                    |
 | rotational            | θ_k ≤ 0.04, pc_error < 0.5 × initial               |
-| simultaneous          | θ_k ≤ 0.05, pc_error < initial                     |
+| simultaneous          | θ_t ≤ 0.05, θ_k ≤ 0.05, pc_error < initial         |
 | simultaneous_true_pc  | θ_t ≤ 0.045                                        |
 
-and every recorded value finite.
+and every recorded value finite. The simultaneous θ_t bar (the paper's
+Fig. 6 value) holds with the default loop's decoupled excitation
+(docs/ALGORITHM.md §2.7); `tests/test_loops.py` shows the paper's loop
+missing it.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ _AT = 2500  # 25 s
 _REQUIREMENTS = {
     "translational": {"theta_t": 0.045, "pc_ratio": 1.0},
     "rotational": {"theta_k": 0.04, "pc_ratio": 0.5},
-    "simultaneous": {"theta_k": 0.05, "pc_ratio": 1.0},
+    "simultaneous": {"theta_t": 0.05, "theta_k": 0.05, "pc_ratio": 1.0},
     "simultaneous_true_pc": {"theta_t": 0.045},
 }
 

@@ -93,9 +93,7 @@ def _np_gains(g: Gains) -> dict:
 
 
 def _np_scenario(s: Scenario) -> dict:
-    return dict(
-        translate=s.translate, rotate=s.rotate, v_amp=s.v_amp, w_amp=s.w_amp, freq_hz=s.freq_hz
-    )
+    return dataclasses.asdict(s)  # the reference reads the fields it implements
 
 
 @functools.cache

@@ -8,6 +8,8 @@ differences of two rigidly moving end-effectors.
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -339,17 +341,7 @@ def _gains_dict(g: Gains) -> dict:
 
 
 def _scenario_dict(s: Scenario) -> dict:
-    return dict(
-        translate=s.translate,
-        rotate=s.rotate,
-        v_amp=s.v_amp,
-        w_amp=s.w_amp,
-        freq_hz=s.freq_hz,
-        null_eps=s.null_eps,
-        limit_width=s.limit_width,
-        rotation_force_loop=s.rotation_force_loop,
-        max_force=s.max_force,
-    )
+    return dataclasses.asdict(s)  # the reference reads the fields it implements
 
 
 def _random_step_inputs(rng, S, n_joints=14):

@@ -139,3 +139,25 @@ def test_max_force_bounds_the_analytic_plant():
     limited, finite, _ = runner.run(plant, gains, trials, sc.with_loop("safe", 20.0), horizon)
     assert free.force_peak.max() > 25.0  # the limit has something to do
     assert finite.all() and limited.force_peak.max() <= 22.0
+
+
+_START = 0.15  # initial angle error [rad]
+_PAPER_BAR_T = 0.05  # the paper's simultaneous θ_t at 25 s (Fig. 6)
+
+
+@pytest.mark.slow
+def test_decoupled_excitation_removes_the_t_bias():
+    """Simultaneous run, analytic plant, 30 s (§2.7): with the paper's common
+    frequency of v_d and ω_d the disturbance (19) drives θ_t above its start in
+    most trials; with ω_d at twice v_d's frequency every trial ends below its
+    start and the mean meets the paper's value."""
+    plant, gains, horizon = AnalyticPlant(), ji.paper_gains(), ji.Horizon(30.0, 10.0)
+    trials = ji.sample_trials(3, 12, initial_error=_START, estimate_t=True, estimate_k=True)
+    sc = ji.get_scenario("simultaneous")
+    end = {}
+    for loop in ("paper", "safe"):
+        trace, finite, _ = runner.run(plant, gains, trials, sc.with_loop(loop), horizon)
+        assert finite.all()
+        end[loop] = np.asarray(trace.theta_t)[:, -1]
+    assert np.mean(end["paper"] > _START) > 0.5, end["paper"]
+    assert (end["safe"] < _START).all() and end["safe"].mean() <= _PAPER_BAR_T, end["safe"]

@@ -80,6 +80,7 @@ def scenario_dict(sc) -> dict:
         "limit_width": sc.limit_width,
         "rotation_force_loop": sc.rotation_force_loop,
         "max_force": sc.max_force,
+        "w_freq_ratio": sc.w_freq_ratio,
     }
 
 

@@ -505,7 +505,8 @@ def controller_step(gains, state, meas, scenario, dt):
         scenario: dict with ``translate``, ``rotate`` (bools) and ``v_amp``,
             ``w_amp``, ``freq_hz``; optional loop flags (ALGORITHM.md §2.5–2.6,
             absent: the paper's loop) ``null_eps``, ``limit_width`` (None: no
-            weights), ``rotation_force_loop``, ``max_force`` (None: no limit).
+            weights), ``rotation_force_loop``, ``max_force`` (None: no limit),
+            ``w_freq_ratio`` (absent: 1).
         dt: control period [s].
 
     Returns:
@@ -533,11 +534,16 @@ def controller_step(gains, state, meas, scenario, dt):
     p_hat, P = kalman_update(p_pred, P_pred, f, tau, p_arms, g["Q"], dt)
 
     # 3. References (0.1 Hz sinusoids).
-    phase = np.sin(2.0 * np.pi * float(scenario["freq_hz"]) * time)
+    # ω_d at w_freq_ratio × the v_d frequency when both DOF run (§2.7).
+    ratio = float(scenario.get("w_freq_ratio", 1.0)) if translate and rotate else 1.0
+    omega = 2.0 * np.pi * float(scenario["freq_hz"])
+    phase = np.sin(omega * time)
+    w_phase = np.sin(omega * ratio * time)
     if scenario.get("max_force") is not None:
-        phase = phase * force_scale(f, float(scenario["max_force"]))
+        scale = force_scale(f, float(scenario["max_force"]))
+        phase, w_phase = phase * scale, w_phase * scale
     v_d = float(scenario["v_amp"]) * phase
-    w_d = float(scenario["w_amp"]) * phase
+    w_d = float(scenario["w_amp"]) * w_phase
 
     # 4. Surface-sensor wrench in {h_e2}; errors of (15) and (17).
     R2t = _T(R2)
