@@ -35,17 +35,14 @@ QUANTITIES = {
 }
 
 
-def reachable(plant, trials, tol: float = 1e-3, chunk: int = 4096) -> np.ndarray:
-    """Mask of the trials whose reset IK closes the chain (all True without an IK)."""
+def reachable(plant, trials, chunk: int = 4096) -> np.ndarray:
+    """Mask of the trials the plant can run (`Plant.reachable`), in chunks."""
     n = jax.tree_util.tree_leaves(trials)[0].shape[0]
-    if not hasattr(plant, "solve_ik"):
-        return np.ones(n, bool)
-    ik = jax.jit(jax.vmap(plant.solve_ik))
-    res = []
-    for s in range(0, n, chunk):
-        block = jax.tree_util.tree_map(lambda x, s=s: x[s : s + chunk], trials)
-        res.append(np.asarray(ik(block)[1]))
-    return np.concatenate(res) <= tol
+    parts = [
+        plant.reachable(jax.tree_util.tree_map(lambda x, s=s: x[s : s + chunk], trials))
+        for s in range(0, n, chunk)
+    ]
+    return np.concatenate(parts).astype(bool)
 
 
 def tail_table(trace, finite, quantities) -> dict:

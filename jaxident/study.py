@@ -66,10 +66,6 @@ def default_segment_s(plant: str) -> float:
     return SEGMENT_S.get(plant, 0.25)
 
 
-# Largest IK residual of a reachable trial (`plants.mjx.check_reachable`'s default).
-REACH_TOL = 1e-3
-
-
 def _backend() -> str:
     b = jax.default_backend()
     return "gpu" if b in ("gpu", "cuda", "rocm") else b
@@ -273,11 +269,8 @@ def sampler(plant: Any, ranges, settings: dict, scenario):
 
 
 def _reachable(plant: Any, trials) -> np.ndarray:
-    """Per-trial: can the reset IK close the chain (the MJX plant; always True otherwise)."""
-    if not hasattr(plant, "solve_ik"):
-        return np.ones(jax.tree_util.tree_leaves(trials)[0].shape[0], bool)
-    _, res = jax.vmap(plant.solve_ik)(trials)
-    return np.asarray(res) <= REACH_TOL
+    """Per-trial: can the plant run it (`Plant.reachable`; the MJX reset IK)."""
+    return np.asarray(plant.reachable(trials), bool)
 
 
 def chunk_compute(plant, gains, scenario, settings: dict, progress=None):

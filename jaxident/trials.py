@@ -181,25 +181,81 @@ def _sampler(ranges: TrialRanges, initial_error: float, dtype):
     return jax.jit(draw)
 
 
-def checked_trials(plant, ranges: TrialRanges, scenario, seed: int, n: int, initial_error=0.15):
-    """A scenario's randomized trials, validated and accepted by the plant.
+def reachable_trials(plant, sample, n: int, max_rounds: int = 8):
+    """``n`` trials the plant can run, unreachable ones replaced by fresh draws.
+
+    Trials are drawn ``n`` at a time (indices 0…n−1, then n…2n−1, …, so one
+    compiled check serves every round); the first ``n`` the plant accepts
+    (`Plant.reachable`), in index order, are kept. Nothing unreachable is run
+    silently: the indices of the replaced draws are returned for the report.
+    Where every trial is reachable this is ``sample(0, n)`` unchanged.
 
     Args:
-      plant: a `jaxident.plants.base.Plant`; its ``check_trials`` hook refuses
-        trials it cannot run (on the MJX plant: grasps the arms cannot reach).
+      plant: a `jaxident.plants.base.Plant`.
+      sample: ``sample(start, count)`` → `TrialParams` of trials start…start+count−1,
+        e.g. ``lambda s, c: sample_trials(seed, c, ranges, start=s)``.
+      n: trials wanted.
+      max_rounds: draws of ``n`` before giving up.
+
+    Returns:
+      (trials, rejected): the batch (leading axis n) and the sorted indices of
+      the draws replaced.
+
+    Raises:
+      ValueError: fewer than ``n`` reachable trials in ``max_rounds × n`` draws
+        (the trial ranges are too wide for this robot: narrow them, or move
+        the nominal grasp).
+    """
+    blocks, rejected, kept = [], [], 0
+    for r in range(max_rounds):
+        tr = sample(r * n, n)
+        ok = np.asarray(plant.reachable(tr), bool)
+        rejected += [r * n + int(i) for i in np.nonzero(~ok)[0]]
+        take = np.nonzero(ok)[0][: n - kept]
+        if r == 0 and take.size == n:
+            return tr, rejected
+        blocks.append(jax.tree_util.tree_map(lambda x, t=take: x[t], tr))
+        kept += take.size
+        if kept == n:
+            return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *blocks), rejected
+    raise ValueError(
+        f"only {kept} of {n} wanted trials are reachable by both arms after "
+        f"{max_rounds * n} draws ({len(rejected)} rejected): narrow the trial ranges "
+        f"(pos_spread, rot_spread, offset_scale) or move the nominal grasp"
+    )
+
+
+def checked_trials(plant, ranges: TrialRanges, scenario, seed: int, n: int, initial_error=0.15):
+    """A scenario's ``n`` randomized trials, validated, unreachable draws replaced.
+
+    Args:
+      plant: a `jaxident.plants.base.Plant`; draws it cannot run (on the MJX
+        plant: grasps the arms cannot reach) are replaced by the next draws
+        of the seed (`reachable_trials`).
       ranges: where the trials are drawn from.
       scenario: a `jaxident.scenarios.Scenario`; a DOF it does not estimate
         starts exact.
       seed, n, initial_error: as for `sample_trials`.
 
+    Returns:
+      (trials, rejected): the batch and the indices of the replaced draws.
+
     Raises:
-      ValueError: for invalid or (on that plant) impossible trials, naming the fix.
+      ValueError: for invalid trials, or too few reachable ones, naming the fix.
     """
     from jaxident import validation
 
-    trials = sample_trials(
-        seed, n, ranges, initial_error, estimate_t=scenario.translate, estimate_k=scenario.rotate
-    )
-    validation.check_trials(trials)
-    plant.check_trials(trials)
-    return trials
+    def sample(start, count):
+        trials = sample_trials(
+            seed,
+            count,
+            ranges,
+            initial_error,
+            estimate_t=scenario.translate,
+            estimate_k=scenario.rotate,
+            start=start,
+        )
+        validation.check_trials(trials)
+        return trials
+
+    return reachable_trials(plant, sample, n)

@@ -22,7 +22,7 @@ from jaxident.testing import mujoco_c
 from jaxident.trials import checked_trials
 
 # Member -> number of parameters after self.
-METHODS = {"reset": 1, "step": 2, "measure": 1, "truth": 1, "check_trials": 1}
+METHODS = {"reset": 1, "step": 2, "measure": 1, "truth": 1, "check_trials": 1, "reachable": 1}
 ATTRIBUTES = ("dt", "n_joints", "n_sensors")
 
 
@@ -59,7 +59,8 @@ def test_not_a_plant():
 def test_analytic_plant_runs_through_the_protocol():
     plant = AnalyticPlant()
     sc = ji.get_scenario("translational")
-    trials = checked_trials(plant, ji.TrialRanges(), sc, 0, 2)
+    trials, rejected = checked_trials(plant, ji.TrialRanges(), sc, 0, 2)
+    assert rejected == [] and plant.reachable(trials).tolist() == [True, True]
     one = jax.tree_util.tree_map(lambda x: x[0], trials)
     s = plant.reset(one)
     s = plant.step(s, jnp.zeros(plant.n_joints))

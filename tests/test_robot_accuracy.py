@@ -26,10 +26,10 @@ import time
 import pytest
 
 from jaxident import report, runner, validation
-from jaxident.plants.mjx import MJXPlant, reachable_trials
+from jaxident.plants.mjx import MJXPlant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
-from jaxident.trials import sample_trials
+from jaxident.trials import reachable_trials, sample_trials
 from jaxident.types import paper_gains
 
 pytestmark = pytest.mark.slow

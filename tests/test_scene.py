@@ -199,7 +199,7 @@ def test_no_reachable_pose_names_the_constraint(search, failed):
 
 @pytest.mark.slow  # compiles the vmapped IK on its own (~40 s on 2 cores)
 def test_unreachable_trials_are_replaced_and_counted(second):
-    from jaxident.plants.mjx import reachable_trials
+    from jaxident.trials import reachable_trials
 
     plant = MJXPlant.create(second[0].model, settle_steps=0)
     ranges = plant.trial_ranges()
@@ -210,7 +210,7 @@ def test_unreachable_trials_are_replaced_and_counted(second):
         return tr._replace(p_e2=tr.p_e2 + far.astype(np.float32))  # trial 1 out of reach
 
     trials, rejected = reachable_trials(plant, sample, 4)
-    assert [i for i, _ in rejected] == [1] and rejected[0][1] > 1e-3
+    assert rejected == [1]
     expect = sample_trials(5, 8, ranges)
     for got, want in zip((0, 1, 2, 3), (0, 2, 3, 4), strict=True):
         assert np.array_equal(np.asarray(trials.p_e2[got]), np.asarray(expect.p_e2[want]))

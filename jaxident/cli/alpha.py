@@ -55,7 +55,8 @@ def run(args) -> int:
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(args.plant, None, 1, robot, args.rod_site, args.surface_site)
     validation.check_gains(gains)
-    trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
+    trials, rejected = checked_trials(plant, ranges, sc, args.seed, args.trials)
+    options.report_rejected(sc.name, rejected)
     grid_alphas = np.linspace(0.0, 1.0, args.points).tolist()
     tuned_alpha = float(tuned_gains.alpha) if tuned_gains is not None else None
     alphas = grid_alphas + ([tuned_alpha] if tuned_alpha is not None else [])

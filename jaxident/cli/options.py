@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -183,3 +184,14 @@ def gains_file(path: Path | None, option: str = "--gains"):
         return gains_io.gains_from_file_data(data)
     except ValueError as e:
         raise UsageError(f"{option} {path}: {e}; give {option} {GAINS_FILE}") from None
+
+
+def report_rejected(scenario: str, rejected: list[int]) -> None:
+    """Say on stderr which draws the plant could not run and were replaced."""
+    if rejected:
+        shown = ", ".join(map(str, rejected[:20])) + (" …" if len(rejected) > 20 else "")
+        print(
+            f"  {scenario}: {len(rejected)} unreachable draw(s) replaced by the next ones "
+            f"of the seed: {shown}",
+            file=sys.stderr,
+        )

@@ -121,10 +121,13 @@ def run(args) -> int:
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()
-    runs = [
-        (sc, checked_trials(plant, ranges, sc, args.seed, args.trials, args.initial_error))
-        for sc in scenarios
-    ]
+    runs, rejected = [], {}
+    for sc in scenarios:
+        trials, rejected[sc.name] = checked_trials(
+            plant, ranges, sc, args.seed, args.trials, args.initial_error
+        )
+        options.report_rejected(sc.name, rejected[sc.name])
+        runs.append((sc, trials))
     names = ", ".join(sc.name for sc in scenarios)
     print(
         f"{len(scenarios)} scenarios ({names}) × {args.trials} trials × {args.horizon:g} s "
@@ -138,6 +141,7 @@ def run(args) -> int:
     print(f"  {wall:.1f} s (compilation included)")
     for sc, (trace, finite) in zip(scenarios, results, strict=True):
         s = report.scenario_summary(sc, trace, finite, wall)
+        s["unreachable_replaced"] = rejected[sc.name]
         summaries[sc.name] = s
         at = report.report_index(trace)
         bad = validation.nonfinite_trials(finite)

@@ -14,6 +14,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxident.geometry import reject, safe_norm, so3_exp, unit
 from jaxident.smallmat import matmul as mm
@@ -128,6 +129,10 @@ class AnalyticPlant:
 
     def check_trials(self, trials: TrialParams) -> None:
         """Every valid trial can run on the analytic plant: nothing to refuse."""
+
+    def reachable(self, trials: TrialParams) -> np.ndarray:
+        """Every valid trial can run on the analytic plant: all True."""
+        return np.ones(jax.tree_util.tree_leaves(trials)[0].shape[0], bool)
 
     def wrench(self, state: AnalyticState) -> tuple[Array, Array]:
         """Noise-free wrist wrenches (rows: surface, rod), world frame."""

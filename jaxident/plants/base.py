@@ -53,3 +53,9 @@ class Plant(Protocol):
           ValueError: naming the trials and the fix (e.g. unreachable grasps).
         """
         ...
+
+    def reachable(self, trials: TrialParams) -> Any:
+        """Per trial (a NumPy bool array): can this plant run it? All True where
+        every valid trial can; on the MJX plant, whether the reset IK reaches the
+        grasps. `jaxident.trials.reachable_trials` replaces the others."""
+        ...

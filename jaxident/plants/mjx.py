@@ -64,6 +64,9 @@ from jaxident.plants import scene
 from jaxident.trials import TrialRanges
 from jaxident.types import Measurement, TrialParams, Truth
 
+REACH_TOL = 1e-3  # largest IK residual of a reachable trial (pose errors' 2-norm, m and rad)
+_BATCH_IK: dict = {}  # plant → jit(vmap(solve_ik)), one compilation per plant
+
 Array = jax.Array
 
 
@@ -512,6 +515,12 @@ class MJXPlant:
         """Refuse trials whose grasps the arms cannot reach (`check_reachable`)."""
         check_reachable(self, trials)
 
+    def reachable(self, trials: TrialParams, tol: float = REACH_TOL) -> np.ndarray:
+        """Per trial: does the reset IK close the chain (residual ≤ ``tol``, m and rad)."""
+        if self not in _BATCH_IK:
+            _BATCH_IK[self] = jax.jit(jax.vmap(self.solve_ik))
+        return np.asarray(_BATCH_IK[self](trials)[1]) <= tol
+
     def weld_error(self, state: PlantState) -> Array:
         """Distance [m] between the rod's grasp site and the rod end-effector."""
         d = state.data
@@ -520,7 +529,7 @@ class MJXPlant:
         )
 
 
-def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> None:
+def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = REACH_TOL) -> None:
     """Raise if the reset IK cannot close the chain for some trials.
 
     Args:
@@ -542,58 +551,4 @@ def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> 
         )
 
 
-_BATCH_IK: dict = {}  # plant → jit(vmap(solve_ik)), one compilation per plant
-
-
-def reachable_trials(plant: MJXPlant, sample, n: int, tol: float = 1e-3, max_rounds: int = 8):
-    """``n`` trials that the reset IK reaches, unreachable ones replaced by fresh draws.
-
-    Trials are drawn ``n`` at a time (indices 0…n−1, then n…2n−1, …, so one
-    compiled IK serves every round); the first ``n`` reachable ones, in index
-    order, are kept. Nothing unreachable is ever run silently: the rejected
-    indices and residuals are returned for the report.
-
-    Args:
-      plant: the MJX plant.
-      sample: ``sample(start, count)`` → `TrialParams` of trials start…start+count−1,
-        e.g. ``lambda s, c: sample_trials(seed, c, ranges, start=s)``.
-      n: trials wanted.
-      tol: largest accepted IK residual (m and rad).
-      max_rounds: draws of ``n`` before giving up.
-
-    Returns:
-      (trials, rejected): the batch (leading axis n) and a list of
-      ``(index, residual)`` of the trials replaced.
-
-    Raises:
-      ValueError: fewer than ``n`` reachable trials in ``max_rounds × n`` draws
-        (the trial ranges are too wide for this robot: narrow them, or
-        move the nominal grasp).
-    """
-    if plant not in _BATCH_IK:
-        _BATCH_IK[plant] = jax.jit(jax.vmap(plant.solve_ik))
-    ik = _BATCH_IK[plant]
-    kept, rejected = [], []
-    for r in range(max_rounds):
-        tr = sample(r * n, n)
-        res = np.asarray(ik(tr)[1])
-        for i in range(n):
-            if res[i] <= tol:
-                if len(kept) < n:
-                    kept.append((tr, i))
-            else:
-                rejected.append((r * n + i, float(res[i])))
-        if len(kept) == n:
-            break
-    if len(kept) < n:
-        raise ValueError(
-            f"only {len(kept)} of {n} wanted trials are reachable by both arms after "
-            f"{max_rounds * n} draws ({len(rejected)} with IK residual > {tol}): narrow the "
-            f"trial ranges (pos_spread, rot_spread, offset_scale) or move the nominal grasp"
-        )
-    leaves = [jax.tree_util.tree_map(lambda x, i=i: x[i], tr) for tr, i in kept]
-    trials = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *leaves)
-    return trials, rejected
-
-
-__all__ = ["MJXPlant", "PlantState", "check_reachable", "reachable_trials"]
+__all__ = ["MJXPlant", "PlantState", "check_reachable"]

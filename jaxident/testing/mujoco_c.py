@@ -159,6 +159,10 @@ class _Common:
         """Refuse trials the JAX plant refuses (unreachable grasps)."""
         self.jax_plant.check_trials(trials)
 
+    def reachable(self, trials):
+        """The JAX plant's per-trial reachability (its reset IK)."""
+        return self.jax_plant.reachable(trials)
+
     def damping(self, qvel: np.ndarray) -> np.ndarray:
         """dof_damping with F tanh(v/ε) as the damping (F/ε) tanh(v/ε)/(v/ε) (MJXPlant)."""
         qvel = np.asarray(qvel)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -21,7 +22,7 @@ import optax
 from jaxident.gains_io import gains_from_json
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
-from jaxident.trials import sample_trials
+from jaxident.trials import reachable_trials, sample_trials
 from jaxident.tuning import checkpoint
 from jaxident.tuning.checkpoint import LEGACY_DEFAULTS, to_jax, to_numpy
 from jaxident.tuning.loss import Limits, LossConfig, Problem, loss_fn, value_and_grad
@@ -127,17 +128,38 @@ def make_eval(problem: Problem) -> Callable:
 _COMPILED: dict = {}
 
 
-def trials_for(cfg: TuneConfig, ranges, seed: int, n: int, start: int = 0) -> TrialParams:
+def trials_for(
+    cfg: TuneConfig, ranges, seed: int, n: int, start: int = 0, plant: Any = None
+) -> TrialParams:
+    """Trials ``start …`` of ``seed`` for the run's scenario.
+
+    With ``plant``, draws it cannot run are replaced by the following ones
+    (`jaxident.trials.reachable_trials`, counted on stderr): a batch
+    gradient never sees an unreachable grasp.
+    """
     sc = cfg.scenario_object()
-    return sample_trials(
-        seed,
-        n,
-        ranges,
-        cfg.initial_error,
-        estimate_t=sc.translate,
-        estimate_k=sc.rotate,
-        start=start,
-    )
+
+    def sample(s: int, count: int) -> TrialParams:
+        return sample_trials(
+            seed,
+            count,
+            ranges,
+            cfg.initial_error,
+            estimate_t=sc.translate,
+            estimate_k=sc.rotate,
+            start=start + s,
+        )
+
+    if plant is None:
+        return sample(0, n)
+    trials, rejected = reachable_trials(plant, sample, n)
+    if rejected:
+        print(
+            f"seed {seed}: {len(rejected)} unreachable draw(s) replaced "
+            f"(indices {[start + i for i in rejected][:20]})",
+            file=sys.stderr,
+        )
+    return trials
 
 
 @dataclasses.dataclass
@@ -188,7 +210,7 @@ def tune(
     if key not in _COMPILED:  # one trace per problem in a process
         _COMPILED[key] = (make_train_step(problem, opt), make_eval(problem))
     step_fn, eval_fn = _COMPILED[key]
-    val = trials_for(cfg, ranges, cfg.seed + VAL_SEED_OFFSET, cfg.val_trials)
+    val = trials_for(cfg, ranges, cfg.seed + VAL_SEED_OFFSET, cfg.val_trials, plant=plant)
 
     state = None
     if out is not None:
@@ -240,7 +262,7 @@ def tune(
     while state["step"] < cfg.steps and not state["stopped_early"]:
         k = state["step"]
         t0 = time.perf_counter()
-        trials = trials_for(cfg, ranges, cfg.seed, cfg.batch, start=k * cfg.batch)
+        trials = trials_for(cfg, ranges, cfg.seed, cfg.batch, start=k * cfg.batch, plant=plant)
         u, opt_state, loss, aux = step_fn(u, opt_state, fixed, trials, limits)
         loss = float(loss)
         rec = dict(

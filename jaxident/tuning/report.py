@@ -116,8 +116,8 @@ def write_report(
     long = Horizon(seconds=max(cfg.horizon, 30.0), record_hz=cfg.record_hz)
     n_loss = round(cfg.horizon * cfg.record_hz)
     limits = res.limits
-    train = trials_for(cfg, ranges, cfg.seed, cfg.val_trials)
-    test = trials_for(cfg, ranges, cfg.seed + TEST_SEED_OFFSET, cfg.val_trials)
+    train = trials_for(cfg, ranges, cfg.seed, cfg.val_trials, plant=plant)
+    test = trials_for(cfg, ranges, cfg.seed + TEST_SEED_OFFSET, cfg.val_trials, plant=plant)
 
     def loss_of(tr: Trace) -> float:
         short = jax.tree_util.tree_map(lambda x: jnp.asarray(x[:, :n_loss]), tr)
