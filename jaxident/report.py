@@ -31,36 +31,53 @@ def report_index(trace: Trace, at_s: float = REPORT_TIME_S) -> int:
     return int(min(np.searchsorted(times, at_s - 1e-6), times.shape[0] - 1))
 
 
-def _stats(values: np.ndarray, at: int, finite: np.ndarray) -> dict | None:
-    good = values[finite]
-    if good.shape[0] == 0:
-        return None
-    v = good[:, at]
+def _moments(v: np.ndarray) -> dict:
     return {
-        "initial_mean": float(good[:, 0].mean()),
-        "at_25s": {
-            "mean": float(v.mean()),
-            "median": float(np.median(v)),
-            "std": float(v.std()),
-            "max": float(v.max()),
-        },
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "std": float(v.std()),
+        "max": float(v.max()),
     }
 
 
-def scenario_summary(scenario: Scenario, trace: Trace, finite: np.ndarray, wall_s: float) -> dict:
-    """The per-scenario entry of summary.json (statistics over finite trials)."""
+def _stats(values: np.ndarray, at: int, finite: np.ndarray, at_report: int | None) -> dict | None:
+    good = np.asarray(values)[finite]
+    if good.shape[0] == 0:
+        return None
+    out = {"initial_mean": float(good[:, 0].mean()), "at_25s": _moments(good[:, at])}
+    if at_report is not None:
+        out["at_report"] = _moments(good[:, at_report])
+    return out
+
+
+def scenario_summary(
+    scenario: Scenario,
+    trace: Trace,
+    finite: np.ndarray,
+    wall_s: float,
+    report_at_s: float = REPORT_TIME_S,
+) -> dict:
+    """The per-scenario entry of summary.json (statistics over finite trials).
+
+    Every error carries its statistics at 25 s (``at_25s``, the paper's
+    time; the last sample of a shorter run); with ``report_at_s`` other than
+    25 also at that time (``at_report``), where the tail table is then taken.
+    """
     at = report_index(trace)
+    other = report_at_s != REPORT_TIME_S
+    at_r = report_index(trace, report_at_s) if other else None
     return {
-        "theta_t": _stats(trace.theta_t, at, finite) if scenario.translate else None,
-        "theta_k": _stats(trace.theta_k, at, finite) if scenario.rotate else None,
-        "pc_error": _stats(trace.pc_error, at, finite),
+        "theta_t": _stats(trace.theta_t, at, finite, at_r) if scenario.translate else None,
+        "theta_k": _stats(trace.theta_k, at, finite, at_r) if scenario.rotate else None,
+        "pc_error": _stats(trace.pc_error, at, finite, at_r),
         "all_finite": bool(finite.all()),
         "joint_limits": _limit_stats(trace, finite),
         "peak_qdot_max": _finite_max(trace.qdot_peak, finite),
         "peak_force_max": _finite_max(trace.force_peak, finite),
         "wall_s": float(wall_s),
         "tails": stats.tails(
-            stats.reduce_trace(trace, finite, at, _rate(trace), scenario), scenario
+            stats.reduce_trace(trace, finite, at if at_r is None else at_r, _rate(trace), scenario),
+            scenario,
         ),
     }
 
@@ -143,7 +160,17 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
                 "(diagnostic only). The gap is the disturbance (19), ṽ = −S(p̃_c) ω_r: "
                 "the filter's p̂_c converges only as fast as the constraint forces excite it.",
             ]
-    lines += ["", *tail_table(scenarios)]
+    at = header.get("report_at_s", REPORT_TIME_S)
+    if at != REPORT_TIME_S:
+        lines += ["", f"## Mean at {at:g} s (`--report-at`)", ""]
+        lines += ["| scenario | θ_t | θ_k | ‖p_c − p̂_c‖ |", "|---|---|---|---|"]
+        for name, s in scenarios.items():
+            cells = [
+                "—" if s[q] is None else f"{s[q]['at_report']['mean']:.4f}"
+                for q in ("theta_t", "theta_k", "pc_error")
+            ]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    lines += ["", *tail_table(scenarios, at)]
     bad = {n: e["nonfinite_trials"] for n, e in extra.items() if e.get("nonfinite_trials")}
     if bad:
         lines += ["", "## Non-finite trials", ""]
@@ -158,13 +185,14 @@ def _g(x) -> str:
     return "—" if x is None else f"{x:.4g}"
 
 
-def tail_table(scenarios: dict) -> list[str]:
-    """Markdown lines: p95/p99/max at 25 s, worse than start, non-finite, limit hits, peak force."""
+def tail_table(scenarios: dict, at_s: float = REPORT_TIME_S) -> list[str]:
+    """Markdown lines: p95/p99/max at the report time, worse than start, non-finite,
+    limit hits, peak force."""
     lines = [
         "## Tails",
         "",
-        "At 25 s over the finite trials; 'worse' is the fraction of trials whose last sample "
-        "exceeds their t = 0 sample.",
+        f"At {at_s:g} s over the finite trials; 'worse' is the fraction of trials whose "
+        "last sample exceeds their t = 0 sample.",
         "",
         "| scenario | error | p95 | p99 | max | worse | non-finite | limit hits "
         "| peak force p99 / max [N] |",

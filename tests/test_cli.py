@@ -27,3 +27,24 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
     trace, _, _ = runner.run(AnalyticPlant(), ji.paper_gains(), trials, sc, ji.Horizon(0.5))
     got = summary["scenarios"]["rotational"]["theta_k"]["at_25s"]["mean"]
     np.testing.assert_allclose(got, trace.theta_k[:, -1].mean(), rtol=0, atol=1e-6)
+
+
+def test_reproduce_reports_at_another_time(tmp_path, capsys):
+    """--report-at adds the errors at that time (and takes the tails there)."""
+    args = ["reproduce", "--trials", "2", "--horizon", "1", "--scenarios", "rotational"]
+    assert cli.main([*args, "--report-at", "0.5", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["report_at_s"] == 0.5
+    s = summary["scenarios"]["rotational"]
+    sc = ji.get_scenario("rotational")
+    trials = ji.sample_trials(0, 2, estimate_t=False, estimate_k=True)
+    trace, _, _ = runner.run(AnalyticPlant(), ji.paper_gains(), trials, sc, ji.Horizon(1.0))
+    half = int(np.searchsorted(np.asarray(trace.time[0]), 0.5 - 1e-6))
+    want = np.asarray(trace.theta_k)[:, half]
+    np.testing.assert_allclose(s["theta_k"]["at_report"]["mean"], want.mean(), atol=1e-6)
+    tail = s["tails"]["errors_at_report"]["theta_k"]
+    np.testing.assert_allclose(tail["max"], want.max(), atol=1e-6)
+    assert "## Mean at 0.5 s" in (tmp_path / "summary.md").read_text()
+    # Beyond the horizon: a one-line error naming the fix.
+    assert cli.main([*args, "--report-at", "2", "--out", str(tmp_path / "b")]) == 2
+    assert "raise --horizon or lower --report-at" in capsys.readouterr().err

@@ -44,6 +44,14 @@ def add_parser(sub) -> argparse.ArgumentParser:
         help="simulated seconds per trial (default: 30)",
     )
     r.add_argument(
+        "--report-at",
+        type=positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="time at which summary.json and summary.md also report the errors and the "
+        "tails, at most --horizon (default: 25 s, the paper's, or the end of a shorter run)",
+    )
+    r.add_argument(
         "--initial-error",
         type=float,
         default=0.15,
@@ -109,6 +117,11 @@ def run(args) -> int:
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
     validation.check_rates(plant.dt, horizon.seconds, horizon.record_hz)
+    if args.report_at is not None and args.report_at > args.horizon:
+        raise ValueError(
+            f"--report-at {args.report_at:g} is beyond the run's end (--horizon "
+            f"{args.horizon:g}): raise --horizon or lower --report-at"
+        )
 
     header = {
         "plant": args.plant,
@@ -118,6 +131,7 @@ def run(args) -> int:
         "control_hz": float(round(1.0 / plant.dt, 6)),
         "loop": args.loop,
         "max_force": args.max_force,
+        "report_at_s": float(args.report_at or report.REPORT_TIME_S),
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()
@@ -140,7 +154,7 @@ def run(args) -> int:
     header["wall_s"] = float(wall)  # the scenarios ran in one batch: one wall time
     print(f"  {wall:.1f} s (compilation included)")
     for sc, (trace, finite) in zip(scenarios, results, strict=True):
-        s = report.scenario_summary(sc, trace, finite, wall)
+        s = report.scenario_summary(sc, trace, finite, wall, header["report_at_s"])
         s["unreachable_replaced"] = rejected[sc.name]
         summaries[sc.name] = s
         at = report.report_index(trace)
@@ -156,6 +170,9 @@ def run(args) -> int:
         for key in ("theta_t", "theta_k", "pc_error"):
             if s[key] is not None:
                 parts.append(f"{key}@25s={s[key]['at_25s']['mean']:.4f}")
+                if "at_report" in s[key]:
+                    at = header["report_at_s"]
+                    parts.append(f"@{at:g}s={s[key]['at_report']['mean']:.4f}")
         hits = s["joint_limits"]["hit_trials"]
         if hits:
             parts.append(f"joint limit reached in trials {hits}")
