@@ -41,9 +41,11 @@ SENSOR_SITES = dict(rod_ft_site="a_flange", surface_ft_site="b_flange")
 _N_TRIALS = 40
 _HORIZON_S = 30.0
 _SEED = 0
-# Bars this robot is known to miss (the paper's gains; measured 2026-12-15:
-# rotational θ_k 0.052, carried by three trials with 40–45 N peak forces): the
-# test fails if another bar is missed, or if a known miss starts to pass.
+# Bars this robot is known to miss with the default loop (the paper's gains;
+# measured 2026-12-15: rotational θ_k 0.052, carried by three trials with
+# 40–45 N peak forces: the unregulated force turns p̂_c's error into a torque
+# error, benchmarks/README.md; `--loop robust` gives 0.0073): the test fails if
+# another bar is missed, or if a known miss starts to pass.
 KNOWN_MISSES = {"rotational"}
 _BARS = {
     "translational": ("theta_t", 0.045),
