@@ -47,6 +47,9 @@ PLANTS = {"analytic": analytic}
 
 
 def _trials64(ranges, scenario=SCENARIO, n=BATCH, seed=11):
+    if isinstance(scenario, tuple):  # a mixed batch: n trials per scenario, in blocks
+        blocks = [_trials64(ranges, s, n, seed) for s in scenario]
+        return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *blocks)
     return sample_trials(
         seed, n, ranges, 0.15, scenario.translate, scenario.rotate, dtype=jnp.float64
     )
@@ -105,6 +108,49 @@ def test_gradient_matches_finite_differences(plant_name):
     plant, ranges = PLANTS[plant_name]()
     with jax.enable_x64(True):
         check_fd_gradient(plant, ranges)
+
+
+ALL = tuple(get_scenario(n) for n in tuning.ALL_SCENARIOS)
+_MIXED_RTOL = 1e-5  # float32: per-trial flags (jnp.where) against static branches
+
+
+@pytest.mark.slow  # a grad compile of the mixed batch (~1 min on 2 cores)
+def test_mixed_gradient_matches_finite_differences():
+    """`--scenario all`: the gradient of the summed loss against central differences."""
+    plant, ranges = analytic()
+    with jax.enable_x64(True):
+        check_fd_gradient(plant, ranges, scenario=ALL, free=("gamma_t", "gamma_k", "alpha"))
+
+
+def test_mixed_loss_is_the_sum_of_the_scenarios_losses():
+    """The mixed batch's loss equals the sum of the single-scenario losses of its blocks."""
+    plant, ranges = analytic()
+    cfg = _cfg(scenario="all", batch=3 * BATCH)
+    trials = tuning.trials_for(cfg, ranges, cfg.seed, 3 * BATCH)
+    fixed = paper_gains()
+    u = tuning.to_unconstrained(fixed, cfg.free)
+    limits = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+    mixed = tuning.Problem(plant, cfg.scenario_object(), HORIZON, cfg.free)
+    got = float(tuning.make_eval(mixed)(u, fixed, trials, limits)[0])
+    want = 0.0
+    for j, sc in enumerate(cfg.scenarios()):
+        block = jax.tree_util.tree_map(lambda x, j=j: x[j * BATCH : (j + 1) * BATCH], trials)
+        alone = tuning.trials_for(_cfg(scenario=sc.name), ranges, cfg.seed, BATCH)
+        flat = jax.tree_util.tree_leaves
+        for a, b in zip(flat(block), flat(alone), strict=True):
+            np.testing.assert_array_equal(a, b)  # the blocks are the scenarios' own draws
+        one = tuning.Problem(plant, sc, HORIZON, cfg.free)
+        want += float(tuning.make_eval(one)(u, fixed, block, limits)[0])
+    np.testing.assert_allclose(got, want, rtol=_MIXED_RTOL)
+
+
+def test_scenario_all_needs_multiples_of_three():
+    with pytest.raises(ValueError, match="--batch 4 with --scenario all: use a multiple of 3"):
+        _cfg(scenario="all", batch=4, val_trials=3).check()
+    with pytest.raises(ValueError, match="--val-trials 2 with --scenario all"):
+        _cfg(scenario="all", batch=3, val_trials=2).check()
+    with pytest.raises(ValueError, match="unknown scenario 'everything'"):
+        _cfg(scenario="everything").check()
 
 
 @pytest.mark.slow  # also checked by default in test_gradients.py

@@ -9,7 +9,6 @@ from pathlib import Path
 from jaxident.cli import options
 from jaxident.cli.options import positive_float, positive_int
 from jaxident.rollout import CHECKPOINTS, Horizon
-from jaxident.scenarios import get_scenario
 from jaxident.tuning import checkpoint
 from jaxident.tuning.loss import LossConfig
 from jaxident.tuning.optimise import TuneConfig, tune
@@ -31,7 +30,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, d.plant)
     options.add_robot(p)
     options.add_loop(p)
-    p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
+    p.add_argument(
+        "--scenario",
+        default=d.scenario,
+        help="scenario to tune on, or 'all': one gain set on the sum of the three experiments' "
+        "losses, run as one mixed batch (--batch and --val-trials multiples of 3; default: "
+        "%(default)s)",
+    )
     p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
     p.add_argument(
         "--batch", type=positive_int, default=d.batch, help="trials per step (default: %(default)s)"
@@ -94,7 +99,6 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def config_from_args(args) -> TuneConfig:
     """The run configuration from parsed arguments (validates ``--free`` and the scenario)."""
-    get_scenario(args.scenario).with_loop(args.loop, args.max_force)
     loss = LossConfig(
         w_theta=args.w_theta,
         w_pc=args.w_pc,
@@ -107,7 +111,7 @@ def config_from_args(args) -> TuneConfig:
     start = None
     if args.start_gains is not None:
         start = gains_json(options.gains_file(args.start_gains, "--start-gains"))
-    return TuneConfig(
+    cfg = TuneConfig(
         start_gains=start,
         plant=args.plant,
         scenario=args.scenario,
@@ -134,6 +138,8 @@ def config_from_args(args) -> TuneConfig:
         rod_site=args.rod_site,
         surface_site=args.surface_site,
     )
+    cfg.check()
+    return cfg
 
 
 def run_directory(args) -> Path:
@@ -175,7 +181,8 @@ def run(args) -> int:
     log = lambda s: print(s, flush=True)
     res = tune(cfg, plant, ranges, out=out, resume=args.resume, log=log)
     write_report(out, cfg, plant, ranges, res, log=log)
-    print(f"wrote {out}/tuned.json, {out}/loss_curve.png, {out}/{cfg.scenario}_before_after.png")
+    figs = ", ".join(f"{out}/{sc.name}_before_after.png" for sc in cfg.scenarios())
+    print(f"wrote {out}/tuned.json, {out}/loss_curve.png, {figs}")
     if res.nonfinite_skipped:
         print(f"WARNING: {res.nonfinite_skipped} non-finite step(s) were skipped", file=sys.stderr)
     return 0

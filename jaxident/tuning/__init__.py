@@ -30,6 +30,7 @@ from jaxident.tuning.loss import (
     value_and_grad,
 )
 from jaxident.tuning.optimise import (
+    ALL_SCENARIOS,
     TEST_SEED_OFFSET,
     VAL_SEED_OFFSET,
     TuneConfig,
@@ -63,6 +64,7 @@ from jaxident.tuning.report import (
 )
 
 __all__ = [
+    "ALL_SCENARIOS",
     "CHECKPOINT_FILE",
     "CONFIG_FILE",
     "COVARIANCES",

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxident.rollout import Horizon, rollout
-from jaxident.scenarios import Scenario
+from jaxident.scenarios import Scenario, ScenarioData
 from jaxident.tuning.params import from_unconstrained
 from jaxident.types import Gains, Trace, TrialParams
 
@@ -66,14 +66,40 @@ def time_weights(times: Array, power: float) -> Array:
     return w / jnp.sum(w)
 
 
-def trial_errors(trace: Trace, scenario: Scenario, cfg: LossConfig) -> Array:
-    """Per-trial time-weighted error, shape = leading axes of ``trace`` without time."""
+# A tuning problem's scenario: one `Scenario`, or several run as one mixed
+# batch (`jaxident tune --scenario all`): the batch is split into equal,
+# consecutive blocks, one per scenario, in this order.
+Scenarios = Scenario | tuple[Scenario, ...]
+
+
+def mixed_data(scenarios: tuple[Scenario, ...], n: int) -> ScenarioData:
+    """Per-trial scenario data of a mixed batch of ``n`` trials (equal blocks)."""
+    if n % len(scenarios):
+        raise ValueError(
+            f"a batch of {n} trials does not split into {len(scenarios)} equal scenario blocks: "
+            f"use a multiple of {len(scenarios)}"
+        )
+    return ScenarioData.stack(scenarios, [n // len(scenarios)] * len(scenarios))
+
+
+def trial_errors(trace: Trace, scenario: Scenarios, cfg: LossConfig) -> Array:
+    """Per-trial time-weighted error, shape = leading axes of ``trace`` without time.
+
+    Each trial counts θ_t and θ_k of the DOF its scenario estimates.
+    """
     w = time_weights(trace.time.reshape(-1, trace.time.shape[-1])[0], cfg.time_power)
     e = cfg.w_pc * trace.pc_error
-    if scenario.translate:
-        e = e + cfg.w_theta * trace.theta_t
-    if scenario.rotate:
-        e = e + cfg.w_theta * trace.theta_k
+    if isinstance(scenario, tuple):  # per-trial flags, trials on the leading axis
+        data = mixed_data(scenario, trace.pc_error.shape[0])
+        tr = data.translate.reshape((-1,) + (1,) * (e.ndim - 1))
+        ro = data.rotate.reshape(tr.shape)
+        theta = jnp.where(tr, trace.theta_t, 0.0) + jnp.where(ro, trace.theta_k, 0.0)
+        e = e + cfg.w_theta * theta
+    else:
+        if scenario.translate:
+            e = e + cfg.w_theta * trace.theta_t
+        if scenario.rotate:
+            e = e + cfg.w_theta * trace.theta_k
     return jnp.sum(e * w, axis=-1)
 
 
@@ -83,10 +109,15 @@ def peaks(trace: Trace) -> tuple[Array, Array]:
 
 
 def batch_loss(
-    trace: Trace, scenario: Scenario, cfg: LossConfig, limits: Limits
+    trace: Trace, scenario: Scenarios, cfg: LossConfig, limits: Limits
 ) -> tuple[Array, dict[str, Array]]:
-    """The tuning loss of a batch of traces (leading axis: trials) and its parts."""
-    err = jnp.mean(trial_errors(trace, scenario, cfg))
+    """The tuning loss of a batch of traces (leading axis: trials) and its parts.
+
+    A mixed batch's error is the sum over its scenarios of their mean errors
+    (the blocks are equal, so: the number of scenarios × the batch mean).
+    """
+    n_sc = len(scenario) if isinstance(scenario, tuple) else 1
+    err = n_sc * jnp.mean(trial_errors(trace, scenario, cfg))
     f_pk, qd_pk = peaks(trace)
     f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
     pen_f = cfg.w_force * jax.nn.relu(f_mean / limits.force - 1.0) ** 2 if cfg.w_force else 0.0
@@ -101,7 +132,7 @@ class Problem:
     """Everything static about a tuning problem (hashable: one compile per problem)."""
 
     plant: Any
-    scenario: Scenario
+    scenario: Scenarios
     horizon: Horizon
     free: tuple[str, ...]
     loss: LossConfig = LossConfig()
@@ -110,17 +141,23 @@ class Problem:
 
 
 def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
-    """Batched rollout (leading trial axis), with the problem's truncation."""
-    fn = lambda tr: rollout(
+    """Batched rollout (leading trial axis), with the problem's truncation.
+
+    A mixed problem runs its scenarios as per-trial data in one batch.
+    """
+    fn = lambda tr, sc: rollout(
         problem.plant,
         gains,
         tr,
-        problem.scenario,
+        sc,
         problem.horizon,
         checkpoint=problem.checkpoint,
         truncate_every=problem.truncate_every,
     )
-    return jax.vmap(fn)(trials)
+    if isinstance(problem.scenario, tuple):
+        n = jax.tree_util.tree_leaves(trials)[0].shape[0]
+        return jax.vmap(fn)(trials, mixed_data(problem.scenario, n))
+    return jax.vmap(lambda tr: fn(tr, problem.scenario))(trials)
 
 
 def loss_fn(
@@ -132,7 +169,9 @@ def loss_fn(
 
 
 def trial_loss(u: dict[str, Array], fixed: Gains, trial: TrialParams, problem: Problem) -> Array:
-    """Loss of one (unbatched) trial without the batch-level penalties."""
+    """Loss of one (unbatched) trial without the batch-level penalties (one scenario)."""
+    if isinstance(problem.scenario, tuple):
+        raise ValueError("trial_loss needs a single-scenario problem, not --scenario all")
     gains = from_unconstrained(u, fixed)
     tr = rollout(
         problem.plant,

@@ -29,6 +29,10 @@ from jaxident.tuning.loss import Limits, LossConfig, Problem, loss_fn, value_and
 from jaxident.tuning.params import DEFAULT_FREE, to_unconstrained
 from jaxident.types import Gains, TrialParams, paper_gains
 
+# `--scenario all`: one gain set tuned on the paper's three experiments at once.
+ALL = "all"
+ALL_SCENARIOS = ("translational", "rotational", "simultaneous")
+
 
 @dataclasses.dataclass(frozen=True)
 class TuneConfig:
@@ -65,8 +69,29 @@ class TuneConfig:
         return self.robot, self.rod_site, self.surface_site
 
     def scenario_object(self):
-        """The `Scenario` this run tunes on: its name, with the loop and force limit."""
+        """The `Scenario` this run tunes on, with the loop and force limit; for
+        ``scenario="all"`` the tuple of the paper's three (one mixed batch)."""
+        if self.scenario == ALL:
+            return tuple(
+                get_scenario(n).with_loop(self.loop, self.max_force) for n in ALL_SCENARIOS
+            )
         return get_scenario(self.scenario).with_loop(self.loop, self.max_force)
+
+    def scenarios(self) -> tuple:
+        """The scenarios of the run as a tuple (one, or the three of ``"all"``)."""
+        sc = self.scenario_object()
+        return sc if isinstance(sc, tuple) else (sc,)
+
+    def check(self) -> None:
+        """Refuse settings that cannot run, naming the fix."""
+        sc = self.scenario_object()  # unknown names raise here
+        if isinstance(sc, tuple):
+            for what, n in (("--batch", self.batch), ("--val-trials", self.val_trials)):
+                if n % len(sc):
+                    raise ValueError(
+                        f"{what} {n} with --scenario all: use a multiple of {len(sc)} "
+                        f"(equal blocks of the {len(sc)} scenarios)"
+                    )
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -135,9 +160,18 @@ def trials_for(
 
     With ``plant``, draws it cannot run are replaced by the following ones
     (`jaxident.trials.reachable_trials`, counted on stderr): a batch
-    gradient never sees an unreachable grasp.
+    gradient never sees an unreachable grasp. For ``--scenario all``: ``n / 3``
+    trials per scenario, the same draws under each scenario's estimate flags,
+    in equal consecutive blocks (`tuning.loss.mixed_data`).
     """
-    sc = cfg.scenario_object()
+    scs = cfg.scenarios()
+    if len(scs) > 1:
+        if n % len(scs):
+            raise ValueError(f"{n} trials do not split into {len(scs)} equal scenario blocks")
+        one = lambda s: dataclasses.replace(cfg, scenario=s.name)
+        blocks = [trials_for(one(s), ranges, seed, n // len(scs), start, plant) for s in scs]
+        return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *blocks)
+    sc = scs[0]
 
     def sample(s: int, count: int) -> TrialParams:
         return sample_trials(
@@ -197,6 +231,7 @@ def tune(
       log: called with one progress line per step (None: silent).
       stop_after: stop after this step index (for tests of interruption).
     """
+    cfg.check()
     scenario = cfg.scenario_object()
     horizon = Horizon(seconds=cfg.horizon, record_hz=cfg.record_hz)
     problem = Problem(

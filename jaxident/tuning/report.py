@@ -6,6 +6,7 @@ backend alone (the ``jaxident`` command selects Agg).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -104,7 +105,7 @@ def write_report(
     """Evaluate paper and tuned gains on training and held-out trials; write tuned.json
     and the two figures. The tuned gains are those of the best validation loss."""
     out = Path(out)
-    scenario = cfg.scenario_object()
+    scenarios = cfg.scenarios()
     fixed = res.fixed
     paper = paper_gains()
     tuned = from_unconstrained(to_jax(res.best_u), fixed)
@@ -116,23 +117,33 @@ def write_report(
     long = Horizon(seconds=max(cfg.horizon, 30.0), record_hz=cfg.record_hz)
     n_loss = round(cfg.horizon * cfg.record_hz)
     limits = res.limits
-    train = trials_for(cfg, ranges, cfg.seed, cfg.val_trials, plant=plant)
-    test = trials_for(cfg, ranges, cfg.seed + TEST_SEED_OFFSET, cfg.val_trials, plant=plant)
 
-    def loss_of(tr: Trace) -> float:
+    def loss_of(tr: Trace, scenario: Scenario) -> float:
         short = jax.tree_util.tree_map(lambda x: jnp.asarray(x[:, :n_loss]), tr)
         return float(batch_loss(short, scenario, cfg.loss, limits)[0])
 
+    # Per scenario: its own training and held-out trials (val_trials each, or
+    # a third each for `--scenario all`); a mixed run's losses are their sums.
+    per = max(1, cfg.val_trials // len(scenarios))
     result = {name: gains_json(g) for name, g in compared}
-    tr_loss, ho_loss, ho_theta, ho_force = {}, {}, {}, {}
+    tr_loss = {name: 0.0 for name, _ in compared}
+    ho_loss, ho_theta, ho_force, peaks = dict(tr_loss), {}, {}, {}
     test_traces = {}
-    for name, g in compared:
-        tr_loss[name] = loss_of(evaluate(plant, g, train, scenario, long))
-        tt = evaluate(plant, g, test, scenario, long)
-        test_traces[name] = tt
-        ho_loss[name] = loss_of(tt)
-        ho_theta[name] = theta_summary(tt, scenario)
-        ho_force[name] = float(np.mean(np.max(tt.force_peak, -1)))
+    for sc in scenarios:
+        one = dataclasses.replace(cfg, scenario=sc.name)
+        train = trials_for(one, ranges, cfg.seed, per, plant=plant)
+        test = trials_for(one, ranges, cfg.seed + TEST_SEED_OFFSET, per, plant=plant)
+        for name, g in compared:
+            tr_loss[name] += loss_of(evaluate(plant, g, train, sc, long), sc)
+            tt = evaluate(plant, g, test, sc, long)
+            test_traces[sc.name, name] = tt
+            ho_loss[name] += loss_of(tt, sc)
+            ho_theta.setdefault(name, {})[sc.name] = theta_summary(tt, sc)
+            peaks.setdefault(name, []).append(np.max(tt.force_peak, -1))
+    for name, _ in compared:
+        ho_force[name] = float(np.mean(np.concatenate(peaks[name])))
+        if len(scenarios) == 1:  # one scenario: the schema of single-scenario runs
+            ho_theta[name] = ho_theta[name][scenarios[0].name]
     ho_force["ratio"] = ho_force["tuned"] / ho_force["paper"]
     result.update(
         train_loss=tr_loss,
@@ -147,16 +158,22 @@ def write_report(
     )
     (out / "tuned.json").write_text(json.dumps(result, indent=2, allow_nan=False))
     plot_loss_curve(out / "loss_curve.png", res.history)
-    plot_before_after(
-        out / f"{scenario.name}_before_after.png",
-        scenario,
-        test_traces["paper"],
-        test_traces["tuned"],
-    )
+    for sc in scenarios:
+        plot_before_after(
+            out / f"{sc.name}_before_after.png",
+            sc,
+            test_traces[sc.name, "paper"],
+            test_traces[sc.name, "tuned"],
+        )
     if log:
-        for s in ("at_10s", "at_25s"):
-            p, t = ho_theta["paper"][s], ho_theta["tuned"][s]
-            log(f"held-out {s}: " + "  ".join(f"{k} {p[k]:.4f} -> {t[k]:.4f}" for k in p))
+        for sc in scenarios:
+            by = (lambda h: h) if len(scenarios) == 1 else (lambda h, n=sc.name: h[n])
+            for s in ("at_10s", "at_25s"):
+                p, t = by(ho_theta["paper"])[s], by(ho_theta["tuned"])[s]
+                log(
+                    f"held-out {sc.name} {s}: "
+                    + "  ".join(f"{k} {p[k]:.4f} -> {t[k]:.4f}" for k in p)
+                )
         log(
             f"held-out loss {ho_loss['paper']:.5f} -> {ho_loss['tuned']:.5f}; peak force "
             f"{ho_force['paper']:.2f} -> {ho_force['tuned']:.2f} N (x{ho_force['ratio']:.2f})"
