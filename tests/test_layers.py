@@ -8,7 +8,8 @@ lowest first (a module may import its own layer or any below it):
 2. ``controller``, ``plants.*``, ``metrics``
 3. ``rollout``
 4. ``runner``, ``report``, ``gains_io``, ``alpha_study``, ``tuning.*``, the package itself
-5. ``testing.*`` (references for the tests; the library never imports them)
+5. ``testing.*`` (references for the tests; the library never imports them),
+   ``studies.*`` (the studies of docs/STUDIES.md, one command each)
 6. ``cli.*``
 
 A new module must be given a layer here (the test says so).
@@ -27,7 +28,7 @@ LAYERS = {
     2: ["controller", "plants", "metrics", "models"],
     3: ["rollout"],
     4: ["runner", "report", "gains_io", "alpha_study", "tuning", "study", "replay", ""],
-    5: ["testing"],
+    5: ["testing", "studies"],
     6: ["cli"],
 }
 # Modules that may read the ground truth (`Truth`, ``plant.truth(...)``): the
