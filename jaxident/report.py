@@ -157,8 +157,10 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
                 "",
                 f"θ_t at 25 s is {a['at_25s']['mean']:.4f} rad with the filter's p̂_c and "
                 f"{b['at_25s']['mean']:.4f} rad when the true p_c is handed to the controller "
-                "(diagnostic only). The gap is the disturbance (19), ṽ = −S(p̃_c) ω_r: "
-                "the filter's p̂_c converges only as fast as the constraint forces excite it.",
+                "(diagnostic only). What separates them is the disturbance (19), "
+                "ṽ = −S(p̃_c) ω_r: with the paper's common frequency of v_d and ω_d "
+                "(`--loop paper`) it biases t̂ through (16); the default loop runs ω_d at "
+                "twice v_d's frequency so that it averages out (docs/ALGORITHM.md §2.7).",
             ]
     at = header.get("report_at_s", REPORT_TIME_S)
     if at != REPORT_TIME_S:
