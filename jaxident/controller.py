@@ -84,12 +84,15 @@ def step(
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
     # In runs of both DOF, ω_d may run at another frequency than v_d (§2.7).
-    ratio = select(
-        both_dof(scenario), lambda: jnp.asarray(scenario.w_freq_ratio), lambda: jnp.ones(())
-    )
     omega = 2.0 * jnp.pi * scenario.freq_hz
     phase = jnp.sin(omega * state.time)
-    w_phase = jnp.sin(omega * ratio * state.time)
+    both = both_dof(scenario)
+    if isinstance(both, bool):  # static flags: the paper's runs reuse v_d's sinusoid as is
+        ratio = scenario.w_freq_ratio if both else 1.0
+        w_phase = phase if ratio == 1.0 else jnp.sin(omega * ratio * state.time)
+    else:
+        ratio = jnp.where(both, scenario.w_freq_ratio, 1.0)
+        w_phase = jnp.sin(omega * ratio * state.time)
     if scenario.max_force is not None:
         scale = force_limit_scale(meas.f, scenario.max_force)
         phase, w_phase = phase * scale, w_phase * scale

@@ -21,8 +21,13 @@ from jaxident.rollout import Horizon, rollout
 # rounding 1e-16 / 1e-4; measured agreement is ~1e-6, the bound 1e-3.
 _FD_STEP = 1e-4
 _TOL_GRAD = 1e-3
-# grad(mean ∘ vmap) and mean(vmap(grad)) sum the same terms in another order.
-_TOL_VMAP = 1e-12
+# grad(mean ∘ vmap) and mean(vmap(grad)) sum the same terms in another order,
+# and each per-trial gradient is a sum over 2 000 steps whose terms largely
+# cancel (α_f, α_τ), so the order shows at ~1e-12 relative in float64. The
+# bound is that rounding floor measured on the batched gradient itself (the
+# same batch, trials permuted) times this factor; a vmap error is O(1).
+_VMAP_FACTOR = 10.0
+_VMAP_MIN_REL = 1e-14  # floor of the floor, should a permutation change nothing
 
 NAMES = ("gamma_t", "gamma_k", "alpha_f", "beta_f", "alpha_tau", "beta_tau")
 _SCENARIO = jaxident.get_scenario("simultaneous")
@@ -77,7 +82,10 @@ def test_gradient_matches_finite_differences_and_vmap():
     per_trial = jax.jit(jax.vmap(jax.grad(_per_trial), in_axes=(None, 0)))(u0, trials)
     per_trial = np.asarray(per_trial)
     assert per_trial.shape == (_N_TRIALS, len(NAMES))
-    np.testing.assert_allclose(per_trial.mean(0), g, rtol=_TOL_VMAP, atol=1e-16)
+    permuted = jax.tree_util.tree_map(lambda x: x[::-1], trials)
+    floor = np.max(np.abs(np.asarray(grad(u0, permuted)) - g) / np.abs(g))
+    rel = np.abs(per_trial.mean(0) - g) / np.abs(g)
+    assert np.all(rel <= _VMAP_FACTOR * max(floor, _VMAP_MIN_REL)), (rel, floor)
     assert not np.allclose(per_trial[0], per_trial[1])  # trials do differ
 
     # A second call with new gain values does not retrace.

@@ -372,13 +372,26 @@ def _expected():
     return json.loads((FIXTURE / "expected.json").read_text())
 
 
+# expected.json was computed on the machine that wrote the fixture. Another
+# CPU's XLA vectorises the float32 rollouts differently (FMA, vector width),
+# which moves the two resumed steps by ~5e-6 relative (measured on an AMD
+# EPYC); a checkpoint read wrongly (a field lost, a parameter swapped, the
+# optimiser state reset) moves them by 1e-2 or more.
+_CROSS_MACHINE_RTOL = 1e-4
+
+
 def _check_same_end(res: tuning.TuneResult, want: dict) -> None:
+    close = dict(rtol=_CROSS_MACHINE_RTOL, atol=0.0)
     for name, v in want["u"].items():
-        np.testing.assert_array_equal(np.asarray(res.u[name]), np.float32(v), err_msg=name)
-        np.testing.assert_array_equal(
-            np.asarray(res.best_u[name]), np.float32(want["best_u"][name]), err_msg=name
+        np.testing.assert_allclose(np.asarray(res.u[name]), np.float32(v), err_msg=name, **close)
+        np.testing.assert_allclose(
+            np.asarray(res.best_u[name]), np.float32(want["best_u"][name]), err_msg=name, **close
         )
-    assert [h.get("val") for h in res.history] == want["val"]
+    got = [h.get("val") for h in res.history]
+    assert [v is None for v in got] == [v is None for v in want["val"]]
+    np.testing.assert_allclose(
+        [v for v in got if v is not None], [v for v in want["val"] if v is not None], **close
+    )
 
 
 @pytest.fixture
