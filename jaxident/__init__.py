@@ -12,6 +12,7 @@ from jaxident import jaxconfig as _jaxconfig
 
 _jaxconfig.apply_default_xla_flags()
 
+from jaxident.physics import PHYSICS, PhysicsParams, PhysicsRanges, get_physics  # noqa: E402
 from jaxident.rollout import Horizon, rollout  # noqa: E402
 from jaxident.scenarios import SCENARIOS, Scenario, get_scenario  # noqa: E402
 from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
@@ -34,12 +35,16 @@ __all__ = [
     "Horizon",
     "Measurement",
     "ObjectParams",
+    "PHYSICS",
+    "PhysicsParams",
+    "PhysicsRanges",
     "SCENARIOS",
     "Scenario",
     "Trace",
     "TrialParams",
     "TrialRanges",
     "Truth",
+    "get_physics",
     "get_scenario",
     "paper_gains",
     "rollout",

@@ -10,7 +10,8 @@ indices).
 
 One model serves every trial: `trial_fields` maps a `TrialParams` to the few
 `mjx.Model` arrays that encode the object's geometry (eq. (1): the virtual
-sticks r1_e1, r2_e2; eq. (8): the axes t_e2, k_e2) and the rod's grasp, and
+sticks r1_e1, r2_e2; eq. (8): the axes t_e2, k_e2), the rod's grasp and the
+viscous friction of the object's joints (``trial.physics``), and
 `trial_in_axes` gives the ``in_axes`` pytree that batches only those arrays
 under `jax.vmap`. The indices come from the scene's one index table,
 `jaxident.plants.scene.SceneIds` (`scene_ids`).
@@ -67,6 +68,7 @@ class TrialFields(NamedTuple):
     geom_pos: Array  # shape=(ngeom, 3), visual geoms of the object
     geom_quat: Array  # shape=(ngeom, 4)
     geom_size: Array  # shape=(ngeom, 3)
+    dof_damping: Array  # shape=(nv,), viscous friction of the slide and hinge (trial.physics)
 
 
 def mat_to_quat(R: Array) -> Array:
@@ -132,6 +134,9 @@ def trial_fields(base, ids: scene.SceneIds, trial: TrialParams) -> TrialFields:
     with the hinge axis k_e2 (eq. (8)), both frames parallel to {h_e2}. The
     rod's grasp site is where the rod end-effector must be at slide = hinge =
     0: offset ``−ᵉ²R_e1 r1_e1`` from p_c with orientation ``ᵉ²R_e1 = R_e2ᵀ R_e1``.
+    The slide's and the hinge's damping are the trial's viscous friction
+    (``trial.physics.viscous_t``, ``viscous_r``); their Coulomb friction is
+    not a model field (the plant writes it as a velocity-dependent damping).
 
     Args:
       base: the shared `mjx.Model` (or any object with the same array fields).
@@ -195,8 +200,24 @@ def trial_fields(base, ids: scene.SceneIds, trial: TrialParams) -> TrialFields:
         .at[ids.rod_geom, 1]
         .set(0.5 * jnp.linalg.norm(grasp))
     )
+    ph = trial.physics
+    dof_damping = (
+        f(base.dof_damping)
+        .at[ids.dof_slide]
+        .set(f(ph.viscous_t))
+        .at[ids.dof_hinge]
+        .set(f(ph.viscous_r))
+    )
     return TrialFields(
-        body_pos, body_ipos, jnt_axis, site_pos, site_quat, geom_pos, geom_quat, geom_size
+        body_pos,
+        body_ipos,
+        jnt_axis,
+        site_pos,
+        site_quat,
+        geom_pos,
+        geom_quat,
+        geom_size,
+        dof_damping,
     )
 
 

@@ -1,7 +1,8 @@
-"""Randomized trials drawn from a seed: objects, grasps, initial estimates, noise.
+"""Randomized trials drawn from a seed: objects, grasps, initial estimates, physics, noise.
 
 Trial ``i`` of seed ``s`` depends only on ``(s, i)``, so a trial is the same
-whichever batch it is drawn in.
+whichever batch it is drawn in. The physics (`jaxident.physics`) is drawn from
+a key of its own, so widening its ranges changes nothing else of a trial.
 """
 
 from __future__ import annotations
@@ -14,7 +15,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxident import physics as _physics
 from jaxident.geometry import rotate_towards, so3_exp, unit
+from jaxident.physics import PhysicsRanges
 from jaxident.scenarios import select
 from jaxident.types import EstimatorInit, ObjectParams, TrialParams
 
@@ -39,6 +42,9 @@ class TrialRanges:
         [rad] in a random direction, so t and k are not orthogonal in
         general (Remark 2); the angle between them stays ≥ π/2 − k_tilt.
       bias_f, bias_tau: standard deviations of a constant sensor bias.
+      physics: ranges of the per-trial physics (`jaxident.physics.PhysicsRanges`;
+        default: the analytic plant's constants; ``MJXPlant.trial_ranges()``
+        has the MJX plant's).
     """
 
     p_e2: tuple = (0.55, 0.15, 0.85)
@@ -54,6 +60,12 @@ class TrialRanges:
     k_tilt: float = math.pi / 6
     bias_f: float = 0.0
     bias_tau: float = 0.0
+    physics: PhysicsRanges = PhysicsRanges()
+
+    def with_physics(self, **values) -> TrialRanges:
+        """A copy whose physics ranges are changed (`PhysicsRanges.replace`): each value
+        a ``(low, high)`` pair or a constant, e.g. ``with_physics(sigma_f=0.0)``."""
+        return dataclasses.replace(self, physics=self.physics.replace(**values))
 
 
 def _random_perpendicular(key, a: Array) -> Array:
@@ -85,8 +97,13 @@ def sample_trial(
     estimate_t: bool,
     estimate_k: bool,
     dtype=jnp.float32,
+    physics_bounds: tuple | None = None,
 ) -> TrialParams:
-    """Draw one trial from its own key (see `sample_trials`)."""
+    """Draw one trial from its own key (see `sample_trials`).
+
+    ``physics_bounds``: ``(low, high)`` arrays to draw the physics from instead
+    of ``ranges.physics`` (`jaxident.physics.sample`).
+    """
     ks = jax.random.split(key, 12)
     as_arr = lambda x: jnp.asarray(np.asarray(x), dtype)
     # The rod slides on a surface of normal k0 (t in its plane) and turns
@@ -127,7 +144,10 @@ def sample_trial(
         t_hat_e2=tilt(ks[11], t, estimate_t),
         k_hat_e2=tilt(jax.random.fold_in(ks[11], 1), k, estimate_k),
     )
-    return TrialParams(obj, init, p_e2, R_e2, R_e1, bias, jax.random.fold_in(key, 7))
+    # A key of its own (not one more split), so every other field stays as it was.
+    bounds = ranges.physics if physics_bounds is None else physics_bounds
+    phys = _physics.sample(jax.random.fold_in(key, 11), bounds, dtype)
+    return TrialParams(obj, init, p_e2, R_e2, R_e1, bias, jax.random.fold_in(key, 7), phys)
 
 
 def sample_trials(
@@ -161,19 +181,29 @@ def sample_trials(
         raise ValueError(f"number of trials must be positive, got {n}")
     if not (0.0 <= ranges.k_tilt < math.pi / 2):
         raise ValueError("k_tilt must be in [0, pi/2): t and k must not be collinear")
-    draw = _sampler(ranges, float(initial_error), dtype)
+    # The physics ranges are data of the sampler: one compilation serves them all.
+    static = dataclasses.replace(ranges, physics=PhysicsRanges())
+    draw = _sampler(static, float(initial_error), dtype)
     flags = jnp.asarray(bool(estimate_t)), jnp.asarray(bool(estimate_k))
-    return draw(jax.random.PRNGKey(seed), jnp.arange(start, start + n), *flags)
+    bounds = tuple(np.asarray(x, dtype) for x in (ranges.physics.low(), ranges.physics.high()))
+    return draw(jax.random.PRNGKey(seed), jnp.arange(start, start + n), *flags, bounds)
 
 
 @functools.lru_cache(maxsize=64)
 def _sampler(ranges: TrialRanges, initial_error: float, dtype):
-    """``jit(draw(base_key, indices, estimate_t, estimate_k))``: one compilation per
-    ranges (the flags are data, so every scenario shares it), not one per op."""
+    """``jit(draw(base_key, indices, estimate_t, estimate_k, physics_bounds))``: one
+    compilation per ranges (the flags and the physics bounds are data, so every
+    scenario and physics shares it), not one per op."""
 
-    def draw(base, indices, estimate_t, estimate_k):
+    def draw(base, indices, estimate_t, estimate_k, bounds):
         one = lambda i: sample_trial(
-            jax.random.fold_in(base, i), ranges, initial_error, estimate_t, estimate_k, dtype
+            jax.random.fold_in(base, i),
+            ranges,
+            initial_error,
+            estimate_t,
+            estimate_k,
+            dtype,
+            physics_bounds=bounds,
         )
         with jax.default_matmul_precision("highest"):  # no TF32 rotations on GPUs
             return jax.vmap(one)(indices)

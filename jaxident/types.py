@@ -16,6 +16,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxident.physics import PhysicsParams
+
 Array = jax.Array
 
 
@@ -78,7 +80,7 @@ class EstimatorInit(NamedTuple):
 
 
 class TrialParams(NamedTuple):
-    """One randomized trial: object, grasp poses, initial estimates, noise."""
+    """One randomized trial: object, grasp poses, initial estimates, physics, noise."""
 
     obj: ObjectParams
     init: EstimatorInit
@@ -87,6 +89,7 @@ class TrialParams(NamedTuple):
     R_e1: Array  # shape=(3, 3), initial rod end-effector orientation
     sensor_bias: Array  # shape=(2, 6), constant [f, τ] bias of each sensor
     key: Array  # shape=(2,), uint32 PRNG key for the sensor noise
+    physics: PhysicsParams  # friction, compliance, noise levels, … (plant only)
 
 
 class Measurement(NamedTuple):

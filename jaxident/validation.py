@@ -15,6 +15,8 @@ from collections.abc import Sequence
 import jax
 import numpy as np
 
+from jaxident.physics import FIELDS as PHYSICS_FIELDS
+from jaxident.physics import POSITIVE as PHYSICS_POSITIVE
 from jaxident.types import Gains, TrialParams
 
 # How far a direction may be from unit length before it is rejected: float32
@@ -146,8 +148,9 @@ def check_trials(trials: TrialParams) -> None:
     key (n, 2)); everything finite; t_e2, k_e2, t_hat_e2, k_hat_e2 unit
     vectors within ``UNIT_TOL``; t and k not collinear (Remark 2); the
     initial estimate errors ∠(t, t̂) and ∠(k, k̂) below π/2 (the convergence
-    condition of Sec. IV-C); R_e2 and R_e1 rotations. Messages name the
-    trial indices that fail.
+    condition of Sec. IV-C); R_e2 and R_e1 rotations; every physics field
+    (n,), finite, >= 0 (the stiffnesses > 0). Messages name the trial
+    indices that fail.
     """
     arrays = {
         "p_e2": (trials.p_e2, (3,)),
@@ -182,6 +185,21 @@ def check_trials(trials: TrialParams) -> None:
         vals[name] = v
     if key_shape[:1] != (n,):
         raise ValueError(f"trials.key must have leading batch axis {n}, got shape {key_shape}")
+    for name in PHYSICS_FIELDS:
+        v = _concrete(getattr(trials.physics, name), f"trials.physics.{name}")
+        if v.shape != (n,):
+            raise ValueError(
+                f"trials.physics.{name} must have shape ({n},) (batch of {n} trials), got "
+                f"{v.shape}; every field needs the same leading batch axis"
+            )
+        positive = name in PHYSICS_POSITIVE
+        bad = ~np.isfinite(v) | ((v <= 0) if positive else (v < 0))
+        if np.any(bad):
+            raise ValueError(
+                f"trials.physics.{name} must be finite and {'> 0' if positive else '>= 0'}; "
+                f"trials {_indices(bad)} are not; draw the trials from a valid "
+                "jaxident.physics.PhysicsRanges"
+            )
     for name in ("p_e2", "obj.r1_e1", "obj.r2_e2", "sensor_bias"):
         v = vals[name]
         bad = ~np.all(np.isfinite(v.reshape(n, -1)), axis=-1)

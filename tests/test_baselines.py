@@ -22,9 +22,8 @@ more than ten times the tolerance, so that the comparison says something
 about the identification.
 """
 
-import dataclasses
-
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -45,12 +44,13 @@ _MIN_CHANGE = 1e-3  # the largest change of θ_t, θ_k or ‖p_c − p̂_c‖ al
 
 
 def _plant(settle_steps: int) -> MJXPlant:
-    return MJXPlant.create(sigma_f=0.0, sigma_tau=0.0, settle_steps=settle_steps)
+    return MJXPlant.create(settle_steps=settle_steps)
 
 
 def _ranges(plant: MJXPlant) -> TrialRanges:
-    """The ranges of `jaxident.plants.factory.make_plant("mjx", …)`: the plant's nominal grasps."""
-    return plant.trial_ranges()
+    """The ranges of `jaxident.plants.factory.make_plant("mjx", …)`: the plant's nominal
+    grasps, its default friction, noise off."""
+    return plant.trial_ranges().with_physics(sigma_f=0.0, sigma_tau=0.0)
 
 
 def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
@@ -139,10 +139,15 @@ def test_trial_models_match_trial_mj_model(fast):
 
 
 def test_noise_from_numpy_generator(fast):
-    noisy_plant = dataclasses.replace(fast["plant"], sigma_f=0.5, sigma_tau=0.05)
     trials, q_ik = fast["trials"], fast["q_ik"]
+    loud = trials._replace(
+        physics=trials.physics._replace(
+            sigma_f=jnp.full_like(trials.physics.sigma_f, 0.5),
+            sigma_tau=jnp.full_like(trials.physics.sigma_tau, 0.05),
+        )
+    )
     quiet = mc.LoopPlant(fast["plant"], trials, q_ik=q_ik)
-    noisy = mc.LoopPlant(noisy_plant, trials, noise_seed=0, q_ik=q_ik)
+    noisy = mc.LoopPlant(fast["plant"], loud, noise_seed=0, q_ik=q_ik)
     quiet.reset(0)
     noisy.reset(0)
     reading = lambda m: np.concatenate([m["f"], m["tau"]], -1)

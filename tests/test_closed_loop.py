@@ -67,23 +67,25 @@ def _np_trial(tr: TrialParams) -> dict:
     )
 
 
-def _np_config(p: AnalyticPlant) -> dict:
+def _np_config(p: AnalyticPlant, trials: TrialParams) -> dict:
+    """The reference's plant constants: the plant's structure, the trials' physics (n,)."""
+    ph = {k: np.asarray(v, np.float64) for k, v in trials.physics._asdict().items()}
     return dict(
-        K_t=p.stiffness_t,
-        D_t=p.damping_t,
-        F_t=p.friction_t,
-        b_t=p.viscous_t,
+        K_t=ph["stiffness_t"],
+        D_t=ph["damping_t"],
+        F_t=ph["friction_t"],
+        b_t=ph["viscous_t"],
         eps_v=p.friction_v_eps,
-        K_r=p.stiffness_r,
-        D_r=p.damping_r,
-        F_r=p.friction_r,
-        b_r=p.viscous_r,
+        K_r=ph["stiffness_r"],
+        D_r=ph["damping_r"],
+        F_r=ph["friction_r"],
+        b_r=ph["viscous_r"],
         eps_w=p.friction_w_eps,
-        backlash=p.backlash,
+        backlash=ph["backlash"],
         backlash_width=p.backlash_width,
-        line_offset=p.line_offset,
-        sigma_f=p.sigma_f,
-        sigma_tau=p.sigma_tau,
+        line_offset=ph["line_offset"],
+        sigma_f=ph["sigma_f"],
+        sigma_tau=ph["sigma_tau"],
         n_sensors=p.n_sensors,
     )
 
@@ -106,28 +108,25 @@ def _rollout_fn(plant, scenario, horizon):
 
 # --- JAX vs NumPy reference --------------------------------------------------
 
-_QUIET = AnalyticPlant(sigma_f=0.0, sigma_tau=0.0)  # default friction_t = 3 N
+_PLANT = AnalyticPlant()
+_QUIET = TrialRanges().with_physics(sigma_f=0.0, sigma_tau=0.0)  # default friction_t = 3 N
 _REF_CASES = {
-    "translational": ("translational", _QUIET, TrialRanges()),
-    "rotational": ("rotational", _QUIET, TrialRanges()),
-    "simultaneous": ("simultaneous", _QUIET, TrialRanges()),
+    "translational": ("translational", _PLANT, _QUIET),
+    "rotational": ("rotational", _PLANT, _QUIET),
+    "simultaneous": ("simultaneous", _PLANT, _QUIET),
     # Rotational Coulomb and viscous friction, viscous friction along t.
     "rotational_friction": (
         "rotational",
-        dataclasses.replace(_QUIET, friction_r=0.05, viscous_r=0.1, viscous_t=2.0),
-        TrialRanges(),
+        _PLANT,
+        _QUIET.with_physics(friction_r=0.05, viscous_r=0.1, viscous_t=2.0),
     ),
     # Both wrists measured, constant sensor biases, a line contact.
     "simultaneous_two_sensors_bias": (
         "simultaneous",
-        dataclasses.replace(_QUIET, n_sensors=2, line_offset=0.01),
-        TrialRanges(bias_f=0.2, bias_tau=0.02),
+        AnalyticPlant(n_sensors=2),
+        dataclasses.replace(_QUIET, bias_f=0.2, bias_tau=0.02).with_physics(line_offset=0.01),
     ),
-    "rotational_backlash": (
-        "rotational",
-        dataclasses.replace(_QUIET, backlash=0.01),
-        TrialRanges(),
-    ),
+    "rotational_backlash": ("rotational", _PLANT, _QUIET.with_physics(backlash=0.01)),
 }
 # The backlash law of docs/ALGORITHM.md §3 is shifted to vanish at δ = 0, so the
 # plant and the reference agree there although they treat ‖δ‖ ~ 1e-17 differently.
@@ -151,8 +150,8 @@ def test_plant_wrench_matches_reference(seed):
     contact, two sensors and sensor biases; the misalignments here are far
     from the edge of the backlash dead zone.
     """
-    plant = AnalyticPlant(
-        n_sensors=2,
+    plant = AnalyticPlant(n_sensors=2)
+    ranges = TrialRanges(bias_f=0.2, bias_tau=0.02).with_physics(
         backlash=0.01,
         friction_r=0.05,
         viscous_r=0.1,
@@ -161,9 +160,7 @@ def test_plant_wrench_matches_reference(seed):
         sigma_f=0.0,
         sigma_tau=0.0,
     )
-    trials = jaxident.sample_trials(
-        seed, 4, TrialRanges(bias_f=0.2, bias_tau=0.02), dtype=jnp.float64
-    )
+    trials = jaxident.sample_trials(seed, 4, ranges, dtype=jnp.float64)
     qdots = np.random.default_rng(seed).normal(size=(3, 4, 12)) * np.array(
         [0.05] * 3 + [5.0] * 3 + [0.05] * 3 + [5.0] * 3
     )
@@ -172,7 +169,7 @@ def test_plant_wrench_matches_reference(seed):
     ref_state = nr.plant_reset(
         ref_trial["obj"], ref_trial["p_e2"], ref_trial["R_e2"], ref_trial["R_e1"]
     )
-    config = dict(_np_config(plant), sensor_bias=ref_trial["sensor_bias"])
+    config = dict(_np_config(plant, trials), sensor_bias=ref_trial["sensor_bias"])
     for qd in qdots:
         state = jax.vmap(plant.step)(state, jnp.asarray(qd))
         ref_state = nr.plant_step(ref_state, qd, plant.dt)
@@ -212,7 +209,7 @@ def test_rollout_matches_numpy_reference(case):
         _np_trial(trials),
         _np_gains(gains),
         _np_scenario(scenario),
-        _np_config(plant),
+        _np_config(plant, trials),
         plant.dt,
         n_steps,
         per,

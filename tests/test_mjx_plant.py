@@ -1,6 +1,5 @@
 """The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs."""
 
-import dataclasses
 import os
 import subprocess
 import sys
@@ -47,12 +46,12 @@ def _take(tree, i):
 def plant():
     # settle_steps=0 keeps the physics out of the reset jit (compile time);
     # tests that need a settled robot settle with `step`.
-    return MJXPlant.create(n_sensors=2, sigma_f=0.0, sigma_tau=0.0, settle_steps=0)
+    return MJXPlant.create(n_sensors=2, settle_steps=0)
 
 
 @pytest.fixture(scope="module")
 def trials():
-    return sample_trials(11, _N_TRIALS, _ranges())
+    return sample_trials(11, _N_TRIALS, _ranges().with_physics(sigma_f=0.0, sigma_tau=0.0))
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +157,7 @@ def test_mjx_matches_mujoco_c(plant, trials, states, step, measure):
             x = dc.qvel[ids.dof_slide] / plant.friction_v_eps
             mc.dof_damping[:] = base_damping
             mc.dof_damping[ids.dof_slide] += (
-                plant.slide_friction / plant.friction_v_eps * (np.tanh(x) / x if x else 1.0)
+                float(tr.physics.friction_t) / plant.friction_v_eps * (np.tanh(x) / x if x else 1.0)
             )
             mujoco.mj_step(mc, dc)
         s = step(s, jnp.asarray(cmds[k], jnp.float32))
@@ -222,11 +221,12 @@ def test_push_into_constraint_gives_force_along_push(plant, states, step, measur
 
 
 def test_noise_and_bias(plant, states):
-    noisy = dataclasses.replace(plant, sigma_f=0.5, sigma_tau=0.05)
     bias = jnp.asarray([[1.0, -2.0, 0.5, 0.1, 0.0, -0.1], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
-    s = _take(states, 0)._replace(sensor_bias=bias)
+    s = _take(states, 0)
+    loud = s.physics._replace(sigma_f=jnp.float32(0.5), sigma_tau=jnp.float32(0.05))
+    s = s._replace(sensor_bias=bias, physics=loud)
     n = 400
-    meas = jax.jit(jax.vmap(lambda k: noisy.measure(s._replace(step=k))))(jnp.arange(n))
+    meas = jax.jit(jax.vmap(lambda k: plant.measure(s._replace(step=k))))(jnp.arange(n))
     clean = np.asarray(s.wrench)
     err_f = np.asarray(meas.f) - clean[None, :, :3]
     err_t = np.asarray(meas.tau) - clean[None, :, 3:]
@@ -257,8 +257,9 @@ def test_sampled_trials_are_reachable():
 
 @pytest.mark.slow
 def test_default_reset_settles():
-    plant = MJXPlant.create(n_sensors=2, sigma_f=0.0, sigma_tau=0.0)
-    s = jax.jit(plant.reset)(_take(sample_trials(4, 1, _ranges()), 0))
+    plant = MJXPlant.create(n_sensors=2)
+    quiet = _ranges().with_physics(sigma_f=0.0, sigma_tau=0.0)
+    s = jax.jit(plant.reset)(_take(sample_trials(4, 1, quiet), 0))
     assert float(plant.weld_error(s)) < _WELD_TOL
     assert np.abs(np.asarray(s.data.qvel)).max() < 1e-2
     f = np.asarray(plant.measure(s).f).sum(0)

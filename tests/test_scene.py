@@ -114,9 +114,9 @@ def test_default_servos_are_added(tmp_path, second):
 
 @pytest.mark.slow  # a second MJX compilation (~1 min): CI runs it with the slow set
 def test_second_robot_plant_resets_closed(second):
-    plant = MJXPlant.create(second[0].model, settle_steps=0, sigma_f=0.0, sigma_tau=0.0)
+    plant = MJXPlant.create(second[0].model, settle_steps=0)
     assert plant.n_joints == 12
-    trials = sample_trials(3, 4, plant.trial_ranges())
+    trials = sample_trials(3, 4, plant.trial_ranges().with_physics(sigma_f=0.0, sigma_tau=0.0))
     s = jax.jit(jax.vmap(plant.reset))(trials)
     assert np.all(np.asarray(s.ik_error) < _IK_TOL), s.ik_error
     assert np.all(np.asarray(jax.vmap(plant.weld_error)(s)) < _WELD_TOL)

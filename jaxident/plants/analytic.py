@@ -5,6 +5,10 @@ rigidly. The passive joint lets the rod's contact point slide along t on the
 surface link and the links turn about k; motion in the constrained
 directions (8) meets stiff spring-dampers whose reaction wrench reaches the
 wrist sensors through (9). See docs/ALGORITHM.md §3.
+
+The physics (stiffness, damping, friction, sensor noise, line contact,
+backlash) is per-trial data, ``trial.physics`` (`jaxident.physics`), carried
+in the state; the dataclass holds only the structural configuration.
 """
 
 from __future__ import annotations
@@ -15,7 +19,9 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from jaxident import physics
 from jaxident.geometry import reject, safe_norm, so3_exp, unit
+from jaxident.physics import PhysicsParams
 from jaxident.smallmat import matmul as mm
 from jaxident.types import Measurement, ObjectParams, TrialParams, Truth
 
@@ -35,46 +41,40 @@ class AnalyticState(NamedTuple):
     obj: ObjectParams
     sensor_bias: Array  # shape=(2, 6)
     key: Array  # shape=(2,)
+    physics: PhysicsParams  # this trial's stiffness, friction, noise, …
 
 
 @dataclasses.dataclass(frozen=True)
 class AnalyticPlant:
     """Static configuration of the analytic plant.
 
+    The physics of each trial comes from ``trial.physics`` (`PhysicsParams`:
+    the spring-dampers normal to t and k, Coulomb and viscous friction along t
+    and about k, the backlash β about the axes normal to k, the line-contact
+    offset ℓ — the distance along the rod at which the contact force really
+    acts, 0 for a point contact as (9) assumes — and the white sensor noise);
+    its defaults, `jaxident.physics.DEFAULTS`, are the constants this plant
+    had before they became per-trial data.
+
     Attributes:
       dt: control period [s].
       n_sensors: 1 (surface arm, as in the paper) or 2 (both wrists).
-      stiffness_t, damping_t: spring-damper normal to t [N/m, N s/m].
-      stiffness_r, damping_r: spring-damper normal to k [N m/rad, N m s/rad].
-      friction_t, viscous_t: Coulomb [N] and viscous [N s/m] friction along t.
-      friction_r, viscous_r: Coulomb [N m] and viscous [N m s] friction about k.
       friction_v_eps, friction_w_eps: tanh smoothing speeds of the Coulomb terms.
-      backlash, backlash_width: free play [rad] about the axes normal to k
-        and the softness of its edge.
-      line_offset: distance [m] along the rod at which the contact force
-        really acts (0: a point contact, as (9) assumes).
-      sigma_f, sigma_tau: white sensor noise [N, N m].
+      backlash_width: the softness of the backlash edge [rad].
     """
 
     dt: float = 1e-3
     n_sensors: int = 1
-    stiffness_t: float = 5000.0
-    damping_t: float = 20.0
-    stiffness_r: float = 200.0
-    damping_r: float = 0.5
-    friction_t: float = 3.0
-    viscous_t: float = 0.0
-    friction_r: float = 0.0
-    viscous_r: float = 0.0
     friction_v_eps: float = 1e-3
     friction_w_eps: float = 1e-2
-    backlash: float = 0.0
     backlash_width: float = 2e-3
-    line_offset: float = 0.0
-    sigma_f: float = 0.3
-    sigma_tau: float = 0.02
 
     n_joints = 12
+    physics_modelled = physics.FIELDS  # every field of PhysicsParams
+
+    def physics_defaults(self) -> dict[str, float]:
+        """The value of every `PhysicsParams` field in this plant's default trials."""
+        return dict(physics.DEFAULTS)
 
     def __post_init__(self):
         if self.n_sensors not in (1, 2):
@@ -104,6 +104,7 @@ class AnalyticPlant:
             obj=obj,
             sensor_bias=trial.sensor_bias,
             key=trial.key,
+            physics=trial.physics,
         )
 
     def step(self, state: AnalyticState, qdot: Array) -> AnalyticState:
@@ -131,7 +132,7 @@ class AnalyticPlant:
 
     def wrench(self, state: AnalyticState) -> tuple[Array, Array]:
         """Noise-free wrist wrenches (rows: surface, rod), world frame."""
-        obj = state.obj
+        obj, ph = state.obj, state.physics
         v1, v2 = state.v[:6], state.v[6:]
         x1 = state.p1 + mm(state.R1, obj.r1_e1)
         R2T = state.R2.T
@@ -147,31 +148,29 @@ class AnalyticPlant:
         delta_t = reject(t, x - obj.r2_e2)
         s_dot = jnp.sum(t * xdot)
         f_e2 = (
-            -self.stiffness_t * delta_t
-            - self.damping_t * reject(t, xdot)
-            - (self.friction_t * jnp.tanh(s_dot / self.friction_v_eps) + self.viscous_t * s_dot) * t
+            -ph.stiffness_t * delta_t
+            - ph.damping_t * reject(t, xdot)
+            - (ph.friction_t * jnp.tanh(s_dot / self.friction_v_eps) + ph.viscous_t * s_dot) * t
         )
 
         # Rotational constraint: E k must stay k; backlash is a soft dead zone.
         E = mm(mm(R2T, state.R1), state.R_rel0.T)
         delta_r = jnp.cross(k, mm(E, k))
-        if self.backlash > 0:
-            mag = safe_norm(delta_r)
-            w = self.backlash_width
-            # Shifted so that it is zero, and continuous, at δ = 0.
-            edge = jax.nn.softplus((mag - self.backlash) / w) - jax.nn.softplus(-self.backlash / w)
-            delta_r = unit(delta_r) * w * edge
+        mag, w, beta = safe_norm(delta_r), self.backlash_width, ph.backlash
+        # Shifted so that it is zero, and continuous, at δ = 0; β = 0: no backlash
+        # (a select on the data, not a branch, so β may differ between trials).
+        edge = jax.nn.softplus((mag - beta) / w) - jax.nn.softplus(-beta / w)
+        delta_r = jnp.where(beta > 0, unit(delta_r) * w * edge, delta_r)
         phi_dot = jnp.sum(k * w_rel)
         tau_c = (
-            -self.stiffness_r * delta_r
-            - self.damping_r * reject(k, w_rel)
-            - (self.friction_r * jnp.tanh(phi_dot / self.friction_w_eps) + self.viscous_r * phi_dot)
-            * k
+            -ph.stiffness_r * delta_r
+            - ph.damping_r * reject(k, w_rel)
+            - (ph.friction_r * jnp.tanh(phi_dot / self.friction_w_eps) + ph.viscous_r * phi_dot) * k
         )
 
         f2 = mm(state.R2, f_e2)
         tau_c_w = mm(state.R2, tau_c)
-        lever = self.line_offset * unit(state.p1 - x1)
+        lever = ph.line_offset * unit(state.p1 - x1)
         tau2 = jnp.cross(x1 - state.p2 + lever, f2) + tau_c_w
         tau1 = jnp.cross(x1 - state.p1 + lever, -f2) - tau_c_w
         return jnp.stack([f2, -f2]), jnp.stack([tau2, tau1])
@@ -182,8 +181,9 @@ class AnalyticPlant:
         S = self.n_sensors
         dtype = state.p1.dtype
         noise = jax.random.normal(jax.random.fold_in(state.key, state.step), (S, 6), dtype)
-        f = f[:S] + state.sensor_bias[:S, :3] + self.sigma_f * noise[:, :3]
-        tau = tau[:S] + state.sensor_bias[:S, 3:] + self.sigma_tau * noise[:, 3:]
+        ph = state.physics
+        f = f[:S] + state.sensor_bias[:S, :3] + ph.sigma_f * noise[:, :3]
+        tau = tau[:S] + state.sensor_bias[:S, 3:] + ph.sigma_tau * noise[:, 3:]
         inf = jnp.full(12, jnp.inf, dtype)
         return Measurement(
             p1=state.p1,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from jaxident.physics import get_physics
 from jaxident.plants.base import Plant
 from jaxident.trials import TrialRanges
 
@@ -15,6 +16,7 @@ def make_plant(
     robot=None,
     rod_site: str | None = None,
     surface_site: str | None = None,
+    physics: str = "default",
 ):
     """The plant called ``name`` and its `TrialRanges`.
 
@@ -25,13 +27,16 @@ def make_plant(
       sensors: wrist force/torque sensors, 1 or 2.
       robot, rod_site, surface_site: a robot MJCF and its end-effector sites
         (mjx only; `MJXPlant.from_robot`); None: the packaged robot.
+      physics: a preset of `jaxident.physics.PHYSICS` (``--physics``), resolved
+        against the plant's defaults: ``"default"`` or ``"wide"``.
 
     Returns:
       ``(plant, ranges)``.
 
     Raises:
-      ValueError: for an unknown name.
+      ValueError: for an unknown plant or physics preset.
     """
+    preset = get_physics(physics)
     if name != "mjx" and (robot, rod_site, surface_site) != (None, None, None):
         raise ValueError("--robot, --rod-site and --surface-site need --plant mjx")
     if name == "analytic":
@@ -39,7 +44,7 @@ def make_plant(
 
         dt = 1.0 / (control_hz or 1000.0)
         plant: Plant = AnalyticPlant(dt=dt, n_sensors=sensors)
-        return plant, TrialRanges()
+        return plant, preset.apply(TrialRanges(), plant)
     if name == "mjx":
         from jaxident.plants.mjx import MJXPlant
 
@@ -48,5 +53,5 @@ def make_plant(
             plant = MJXPlant.create(n_sensors=sensors, **kw)
         else:
             plant = MJXPlant.from_robot(robot, rod_site, surface_site, n_sensors=sensors, **kw)
-        return plant, plant.trial_ranges()
+        return plant, preset.apply(plant.trial_ranges(), plant)
     raise ValueError(f"unknown plant {name!r}; choose one of {', '.join(PLANTS)}")

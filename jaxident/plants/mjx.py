@@ -45,6 +45,17 @@ along the push). The weight of the moving links (slider, rod) is not
 removed: it is carried through the joint, as on the real object. The
 payload's inertial forces are not removed either (small at the paper's
 speeds).
+
+Per-trial physics (``trial.physics``, `jaxident.physics`): the Coulomb and
+viscous friction of the object's slide (along t) and hinge (about k), and the
+sensor noise σ_f, σ_τ. The viscous friction is the joints' ``dof_damping``, a
+per-trial model field like the geometry (`models.TrialFields`); the Coulomb
+friction F tanh(v/ε) is added to it as a velocity-dependent damping before
+every physics step. The other fields (the analytic plant's constraint
+stiffness and damping, line offset, backlash) have no counterpart here — the
+object's joints are exact, and the weld is the rod's grasp, not the joint —
+so `check_trials` refuses trials that set them (docs/ALGORITHM.md §3,
+"Per-trial physics").
 """
 
 from __future__ import annotations
@@ -59,7 +70,8 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from jaxident import models
+from jaxident import models, physics
+from jaxident.physics import PhysicsParams, PhysicsRanges
 from jaxident.plants import scene
 from jaxident.trials import TrialRanges
 from jaxident.types import Measurement, TrialParams, Truth
@@ -78,12 +90,20 @@ class PlantState(NamedTuple):
     sensor_bias: Array  # shape=(2, 6)
     key: Array  # shape=(2,)
     ik_error: Array  # shape=(), IK residual at reset [m and rad, 2-norm of both arms]
+    physics: PhysicsParams  # this trial's friction and sensor noise (and unused fields)
 
 
 def _rot_error(R_target: Array, R: Array) -> Array:
     """Rotation vector (small-angle form 2·vec(q)) taking R to R_target, world frame."""
     q = models.mat_to_quat(R_target @ R.T)
     return 2.0 * q[1:]
+
+
+# The fields of `PhysicsParams` this plant models, and its defaults for those
+# that are not the scene's (the viscous friction is the scene's dof_damping,
+# scene.SLIDE_DAMPING and HINGE_DAMPING unless `MJXPlant.create` sets it).
+MODELLED = ("friction_t", "viscous_t", "friction_r", "viscous_r", "sigma_f", "sigma_tau")
+DEFAULT_PHYSICS = {"friction_t": 1.0, "friction_r": 0.0, "sigma_f": 0.3, "sigma_tau": 0.02}
 
 
 def _tanhc(x: Array) -> Array:
@@ -113,10 +133,9 @@ class MJXPlant:
         the velocity actuators (0: pure damping on the measured velocity;
         see the module docstring for why 1 is unstable with the paper's α_τ);
         > 0 needs a velocity actuator on every arm joint.
-      sigma_f, sigma_tau: white sensor noise [N, N m].
-      slide_friction, hinge_friction: Coulomb friction of the object's joints
-        [N, N m], smoothed as F tanh(v/ε) (as in the analytic plant).
-      friction_v_eps, friction_w_eps: the smoothing speeds ε [m/s, rad/s].
+      friction_v_eps, friction_w_eps: the smoothing speeds ε [m/s, rad/s] of
+        the Coulomb friction F tanh(v/ε) of the object's joints (F per trial:
+        ``trial.physics.friction_t``, ``friction_r``; as in the analytic plant).
       settle_steps: control steps simulated in `reset` with the set points
         held, so the servos take up the weight of hands and object before
         t = 0 (the transient is not part of the trial).
@@ -130,15 +149,28 @@ class MJXPlant:
     substeps: int = 2
     n_sensors: int = 1
     velocity_feedforward: float = 0.0
-    sigma_f: float = 0.3
-    sigma_tau: float = 0.02
-    slide_friction: float = 1.0
-    hinge_friction: float = 0.0
     friction_v_eps: float = 1e-3
     friction_w_eps: float = 1e-2
     settle_steps: int = 200
     ik_iters: int = 40
     ik_damping: float = 1e-4
+
+    physics_modelled = MODELLED
+
+    def physics_defaults(self) -> dict[str, float]:
+        """The value of every `PhysicsParams` field in this plant's default trials.
+
+        Friction and noise are this plant's (`DEFAULT_PHYSICS`; the viscous
+        friction is the scene's joint damping); the fields it does not model
+        keep `jaxident.physics.DEFAULTS`, which `check_trials` requires.
+        """
+        m, ids = self.mj_model, self._ids
+        return {
+            **physics.DEFAULTS,
+            **DEFAULT_PHYSICS,
+            "viscous_t": float(m.dof_damping[ids.dof_slide]),
+            "viscous_r": float(m.dof_damping[ids.dof_hinge]),
+        }
 
     @property
     def ids(self) -> scene.SceneIds:
@@ -156,7 +188,8 @@ class MJXPlant:
         return self._ids.nominal
 
     def trial_ranges(self, **overrides) -> TrialRanges:
-        """`TrialRanges` around this scene's nominal grasp (reachable by both arms)."""
+        """`TrialRanges` around this scene's nominal grasp (reachable by both arms), with
+        this plant's default physics (`physics_defaults`); ``overrides`` replace fields."""
         n = self.nominal
         nominal = dict(
             p_e2=tuple(map(float, n.p_e2)),
@@ -164,6 +197,7 @@ class MJXPlant:
             R_e1=tuple(tuple(map(float, row)) for row in n.R_e1),
             r1_e1=tuple(map(float, n.r1_e1)),
             r2_e2=tuple(map(float, n.r2_e2)),
+            physics=PhysicsRanges.fixed(**self.physics_defaults()),
         )
         return TrialRanges(**{**nominal, **overrides})
 
@@ -214,9 +248,10 @@ class MJXPlant:
           m: a scene assembled by `scene.build`; copied, never modified.
           dt: control period [s].
           substeps: physics steps per control period (timestep = dt/substeps).
-          slide_damping, hinge_damping: viscous friction of the object's joints
-            [N s/m, N m s/rad]; ``None`` keeps the scene's values (1.0, 0.05).
-          **config: the other dataclass fields (n_sensors, sigma_f, …).
+          slide_damping, hinge_damping: the default viscous friction of the
+            object's joints [N s/m, N m s/rad] (`physics_defaults`; each trial
+            sets its own); ``None`` keeps the scene's values (1.0, 0.05).
+          **config: the other dataclass fields (n_sensors, settle_steps, …).
         """
         m = scene.build().model if m is None else m
         ids = scene.scene_ids(m)
@@ -239,13 +274,7 @@ class MJXPlant:
                 f"dt = {self.dt} must equal substeps × timestep = "
                 f"{self.substeps} × {self.mj_model.opt.timestep}; build with MJXPlant.create"
             )
-        for name in (
-            "sigma_f",
-            "sigma_tau",
-            "slide_friction",
-            "hinge_friction",
-            "velocity_feedforward",
-        ):
+        for name in ("velocity_feedforward", "friction_v_eps", "friction_w_eps"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         ids = scene.scene_ids(self.mj_model)
@@ -326,28 +355,29 @@ class MJXPlant:
             rows.append(jnp.concatenate([f - f_pay.sum(0), tau - tau_pay]))
         return jnp.stack(rows)
 
-    def _friction_damping(self, m: mjx.Model, d: mjx.Data) -> mjx.Model:
+    def _friction_damping(self, m: mjx.Model, d: mjx.Data, ph: PhysicsParams) -> mjx.Model:
         """Model whose damping carries the smooth Coulomb friction of the object.
 
         F tanh(v/ε) is written as a velocity-dependent damping c(v) v with
         c(v) = (F/ε) tanh(v/ε)/(v/ε) evaluated at the current velocity, so the
-        implicitfast integrator treats it implicitly (stable for any ε).
+        implicitfast integrator treats it implicitly (stable for any ε). F is
+        the trial's (``ph.friction_t``, ``friction_r``); F = 0 adds exactly 0.
         """
         ids = self._ids
         damp = m.dof_damping
         for dof, F, eps in (
-            (ids.dof_slide, self.slide_friction, self.friction_v_eps),
-            (ids.dof_hinge, self.hinge_friction, self.friction_w_eps),
+            (ids.dof_slide, ph.friction_t, self.friction_v_eps),
+            (ids.dof_hinge, ph.friction_r, self.friction_w_eps),
         ):
-            if F > 0:
-                damp = damp.at[dof].add(F / eps * _tanhc(d.qvel[dof] / eps))
+            c = F.astype(damp.dtype) * (1.0 / eps)  # 1/ε in double, as F/ε was
+            damp = damp.at[dof].add(c * _tanhc(d.qvel[dof] / eps))
         return m.replace(dof_damping=damp)
 
-    def _physics(self, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    def _physics(self, m: mjx.Model, d: mjx.Data, ph: PhysicsParams) -> mjx.Data:
         """``substeps`` MJX steps with the current ctrl."""
 
         def sub(d, _):
-            return mjx.step(self._friction_damping(m, d), d), None
+            return mjx.step(self._friction_damping(m, d, ph), d), None
 
         d, _ = jax.lax.scan(sub, d, None, length=self.substeps)
         return d
@@ -361,9 +391,9 @@ class MJXPlant:
             ctrl = ctrl.at[ids.vel_act[has]].set(u[has].astype(d.ctrl.dtype))
         return ctrl
 
-    def _advance(self, m, d, q_ref, qdot):
+    def _advance(self, m, d, q_ref, qdot, ph):
         ctrl = self._ctrl(d, q_ref, self.velocity_feedforward * qdot)
-        d = self._physics(m, d.replace(ctrl=ctrl))
+        d = self._physics(m, d.replace(ctrl=ctrl), ph)
         wrench = self._wrench(m, d)
         return self._kinematics(m, d), wrench
 
@@ -442,10 +472,11 @@ class MJXPlant:
         d = mjx.forward(m, d.replace(ctrl=self._ctrl(d, q, zeros)))
         d = self._kinematics(m, d)
         wrench = self._wrench(m, d)
+        ph = jax.tree_util.tree_map(lambda x: jnp.asarray(x, q.dtype), trial.physics)
 
         def settle(carry, _):
             d, _ = carry
-            return self._advance(m, d, q, zeros), None
+            return self._advance(m, d, q, zeros, ph), None
 
         if self.settle_steps > 0:
             (d, wrench), _ = jax.lax.scan(settle, (d, wrench), None, length=self.settle_steps)
@@ -458,6 +489,7 @@ class MJXPlant:
             sensor_bias=jnp.asarray(trial.sensor_bias, q.dtype),
             key=trial.key,
             ik_error=residual,
+            physics=ph,
         )
 
     # ------------------------------------------------------------ the interface
@@ -466,7 +498,7 @@ class MJXPlant:
         """Integrate the set points q_ref += dt q̇ and simulate one control period."""
         m = self.model(state)
         q_ref = state.q_ref + self.dt * qdot
-        d, wrench = self._advance(m, state.data, q_ref, qdot)
+        d, wrench = self._advance(m, state.data, q_ref, qdot, state.physics)
         return state._replace(data=d, q_ref=q_ref, wrench=wrench, step=state.step + 1)
 
     def measure(self, state: PlantState) -> Measurement:
@@ -483,8 +515,8 @@ class MJXPlant:
         S = self.n_sensors
         noise = jax.random.normal(jax.random.fold_in(state.key, state.step), (S, 6), dtype)
         w = state.wrench[:S] + state.sensor_bias[:S]
-        f = w[:, :3] + self.sigma_f * noise[:, :3]
-        tau = w[:, 3:] + self.sigma_tau * noise[:, 3:]
+        f = w[:, :3] + state.physics.sigma_f * noise[:, :3]
+        tau = w[:, 3:] + state.physics.sigma_tau * noise[:, 3:]
         e1, e2 = ids.ee_site
         return Measurement(
             p1=d.site_xpos[e1],
@@ -509,7 +541,9 @@ class MJXPlant:
         )
 
     def check_trials(self, trials: TrialParams) -> None:
-        """Refuse trials whose grasps the arms cannot reach (`check_reachable`)."""
+        """Refuse trials with physics this plant does not model (`check_physics`) or
+        grasps the arms cannot reach (`check_reachable`)."""
+        check_physics(self, trials)
         check_reachable(self, trials)
 
     def weld_error(self, state: PlantState) -> Array:
@@ -518,6 +552,32 @@ class MJXPlant:
         return jnp.linalg.norm(
             d.site_xpos[self._ids.rod_grasp_site] - d.site_xpos[self._ids.ee_site[0]]
         )
+
+
+def check_physics(plant: MJXPlant, trials: TrialParams) -> None:
+    """Raise if trials set physics the MJX plant does not model.
+
+    The analytic plant's constraint stiffness and damping, line offset and
+    backlash have no counterpart here (the object's joints are exact); a
+    trial whose value differs from `jaxident.physics.DEFAULTS` would ask for
+    an effect this plant cannot produce.
+
+    Raises:
+      ValueError: naming the field, the trials and the fix.
+    """
+    for name in physics.FIELDS:
+        if name in plant.physics_modelled:
+            continue
+        v = np.asarray(getattr(trials.physics, name))
+        bad = v != np.asarray(physics.DEFAULTS[name], v.dtype)
+        if np.any(bad):
+            idx = np.flatnonzero(bad)
+            raise ValueError(
+                f"the MJX plant does not model physics.{name} (its object joints are exact): "
+                f"trials {idx[:10].tolist()} set it to {v.ravel()[idx[0]]:g}; leave its range at "
+                f"the default {physics.DEFAULTS[name]:g} (plant.trial_ranges() and --physics do) "
+                f"or use the analytic plant"
+            )
 
 
 def check_reachable(plant: MJXPlant, trials: TrialParams, tol: float = 1e-3) -> None:
@@ -596,4 +656,4 @@ def reachable_trials(plant: MJXPlant, sample, n: int, tol: float = 1e-3, max_rou
     return trials, rejected
 
 
-__all__ = ["MJXPlant", "PlantState", "check_reachable", "reachable_trials"]
+__all__ = ["MJXPlant", "PlantState", "check_physics", "check_reachable", "reachable_trials"]

@@ -5,8 +5,10 @@ tests compare the JAX MJX rollout with (`benchmarks.mujoco_c` times it). The
 plant is `jaxident.plants.mjx.MJXPlant` written out for MuJoCo C: the same
 per-trial model (`models.trial_mj_model`), the same initial joints (the JAX
 plant's reset IK, solved once up front), the same settle steps, servo set
-points q_ref += dt q̇ with ctrl = [q_ref; ff·q̇], the same object friction as
-velocity-dependent damping updated before every physics substep, and the same
+points q_ref += dt q̇ with ctrl = [q_ref; ff·q̇], the same object friction (each
+trial's, ``trials.physics``: viscous as the per-trial ``dof_damping``, Coulomb
+as velocity-dependent damping updated before every physics substep), the same
+per-trial sensor noise levels, and the same
 wrench processing (sensor frame to world, torque moved to p_e, payload gravity
 removed). The controller is `jaxident.testing.numpy_ref.controller_step`.
 
@@ -119,7 +121,12 @@ def _np_tree(tree):
 
 
 class _Common:
-    """Constants of an `MJXPlant` in NumPy (float64)."""
+    """Constants of an `MJXPlant` and the trials' physics in NumPy (float64).
+
+    Per trial (leading axis n): ``base_damping`` (n, nv), the trial models'
+    ``dof_damping`` (viscous friction included); the Coulomb friction F of
+    ``friction`` (n,); the noise levels ``sigma_f``, ``sigma_tau`` (n,).
+    """
 
     n_joints = 14
 
@@ -133,14 +140,8 @@ class _Common:
         self.substeps = int(plant.substeps)
         self.ff = float(plant.velocity_feedforward)
         self.n_sensors = int(plant.n_sensors)
-        self.sigma_f, self.sigma_tau = float(plant.sigma_f), float(plant.sigma_tau)
         self.gravity = np.asarray(m.opt.gravity, np.float64).copy()
         self.body_mass = np.asarray(m.body_mass, np.float64).copy()
-        self.base_damping = np.asarray(m.dof_damping, np.float64).copy()
-        self.friction = [
-            (self.ids.dof_slide, float(plant.slide_friction), float(plant.friction_v_eps)),
-            (self.ids.dof_hinge, float(plant.hinge_friction), float(plant.friction_w_eps)),
-        ]
         jnt = [int(np.nonzero(m.jnt_qposadr == a)[0][0]) for a in self.ids.qpos_arm]
         lim = m.jnt_limited[jnt].astype(bool)
         self.q_lo = np.where(lim, m.jnt_range[jnt, 0], -np.inf)
@@ -152,6 +153,14 @@ class _Common:
             q_ik, _ = solve_ik(plant, trials)
         self.q_ik = np.asarray(q_ik, np.float64).reshape(self.n, 14)
         self.models = trial_mj_models(m, trials)
+        self.base_damping = np.stack([np.asarray(mi.dof_damping, np.float64) for mi in self.models])
+        ph = self.trials.physics
+        f64 = lambda x: np.asarray(x, np.float64).reshape(self.n)
+        self.friction = [
+            (self.ids.dof_slide, f64(ph.friction_t), float(plant.friction_v_eps)),
+            (self.ids.dof_hinge, f64(ph.friction_r), float(plant.friction_w_eps)),
+        ]
+        self.sigma_f, self.sigma_tau = f64(ph.sigma_f), f64(ph.sigma_tau)
         self.rng = None if noise_seed is None else np.random.default_rng(noise_seed)
         self.ee_body = tuple(int(m.site_bodyid[s]) for s in self.ids.ee_site)
 
@@ -159,16 +168,20 @@ class _Common:
         """Refuse trials the JAX plant refuses (unreachable grasps)."""
         self.jax_plant.check_trials(trials)
 
-    def damping(self, qvel: np.ndarray) -> np.ndarray:
-        """dof_damping with F tanh(v/ε) as the damping (F/ε) tanh(v/ε)/(v/ε) (MJXPlant)."""
+    def damping(self, qvel: np.ndarray, trial=slice(None)) -> np.ndarray:
+        """dof_damping with F tanh(v/ε) as the damping (F/ε) tanh(v/ε)/(v/ε) (MJXPlant).
+
+        Args:
+          qvel: (n, nv) for every trial, or (nv,) for trial ``trial`` alone.
+          trial: the trial index when ``qvel`` is one trial's.
+        """
         qvel = np.asarray(qvel)
-        out = np.broadcast_to(self.base_damping, qvel.shape[:-1] + self.base_damping.shape).copy()
+        out = self.base_damping[trial].copy()
         for dof, F, eps in self.friction:
-            if F > 0:
-                x = qvel[..., dof] / eps
-                small = np.abs(x) < 1e-3
-                xs = np.where(small, 1.0, x)
-                out[..., dof] += F / eps * np.where(small, 1.0 - x * x / 3.0, np.tanh(xs) / xs)
+            x = qvel[..., dof] / eps
+            small = np.abs(x) < 1e-3
+            xs = np.where(small, 1.0, x)
+            out[..., dof] += F[trial] / eps * np.where(small, 1.0 - x * x / 3.0, np.tanh(xs) / xs)
         return out
 
     def wrench(self, sensordata, site_xpos, site_xmat, xipos) -> np.ndarray:
@@ -194,8 +207,11 @@ class _Common:
             rows.append(np.concatenate([f - f_pay.sum(0), tau - tau_pay], axis=-1))
         return np.stack(rows, axis=-2)
 
-    def measurement(self, site_xpos, site_xmat, qpos, qvel, jac, wrench, bias) -> dict:
-        """The Measurement dict of MJXPlant.measure (leading axes kept)."""
+    def measurement(self, site_xpos, site_xmat, qpos, qvel, jac, wrench, bias, sigma) -> dict:
+        """The Measurement dict of MJXPlant.measure (leading axes kept).
+
+        ``sigma``: (σ_f, σ_τ), scalars for one trial or (n,) for every trial.
+        """
         ids = self.ids
         lead = qpos.shape[:-1]
         e1, e2 = ids.ee_site
@@ -207,10 +223,11 @@ class _Common:
         S = self.n_sensors
         w = wrench[..., :S, :] + bias[..., :S, :]
         f, tau = w[..., :3].copy(), w[..., 3:].copy()
-        if self.rng is not None and (self.sigma_f > 0 or self.sigma_tau > 0):
+        sigma_f, sigma_tau = (np.asarray(s, np.float64)[..., None, None] for s in sigma)
+        if self.rng is not None and (np.any(sigma_f > 0) or np.any(sigma_tau > 0)):
             noise = self.rng.standard_normal(w.shape)
-            f += self.sigma_f * noise[..., :3]
-            tau += self.sigma_tau * noise[..., 3:]
+            f += sigma_f * noise[..., :3]
+            tau += sigma_tau * noise[..., 3:]
         return {
             "p1": site_xpos[..., e1, :].copy(),
             "R1": site_xmat[..., e1, :].reshape(lead + (3, 3)).copy(),
@@ -244,7 +261,7 @@ class LoopPlant(_Common):
         q = self.q_ik[i]
         d.qpos[ids.qpos_arm] = q
         d.ctrl[:] = np.concatenate([q, np.zeros(14)])
-        m.dof_damping[:] = self.base_damping
+        m.dof_damping[:] = self.base_damping[i]
         mujoco.mj_forward(m, d)
         self._wrench = self._read_wrench()
         self._refresh()
@@ -278,7 +295,7 @@ class LoopPlant(_Common):
         m, d = self.m, self.d
         d.ctrl[:] = np.concatenate([q_ref, self.ff * qdot])
         for _ in range(self.substeps):
-            m.dof_damping[:] = self.damping(d.qvel)
+            m.dof_damping[:] = self.damping(d.qvel, self.i)
             mujoco.mj_step(m, d)
         if refresh:
             self._wrench = self._read_wrench()
@@ -293,8 +310,9 @@ class LoopPlant(_Common):
     def measure(self, state=None) -> dict:
         """The Measurement dict of the current trial (``state``: its MjData, as held)."""
         d = self.d
+        sigma = (self.sigma_f[self.i], self.sigma_tau[self.i])
         return self.measurement(
-            d.site_xpos, d.site_xmat, d.qpos, d.qvel, self._jac, self._wrench, self.bias
+            d.site_xpos, d.site_xmat, d.qpos, d.qvel, self._jac, self._wrench, self.bias, sigma
         )
 
     def truth(self, state=None):
@@ -315,9 +333,10 @@ class LoopPlant(_Common):
 class BatchPlant(_Common):
     """The MJX plant for all trials at once on a `mujoco.batch.Batch` thread pool.
 
-    The trials' model fields (`models.TrialFields`) and the friction damping
-    are per-simulation values (``Batch.expand``); the derived constants stay
-    those of the nominal model, as in `models.trial_mj_model` and MJX.
+    The trials' model fields (`models.TrialFields`, the viscous friction's
+    ``dof_damping`` among them) and the friction damping are per-simulation
+    values (``Batch.expand``); the derived constants stay those of the nominal
+    model, as in `models.trial_mj_model` and MJX.
     """
 
     def __init__(self, plant, trials, noise_seed=None, nthread: int = 0, q_ik=None):
@@ -386,7 +405,14 @@ class BatchPlant(_Common):
     def measure(self, state=None) -> dict:
         """The Measurement dict of every trial (leading trial axis)."""
         return self.measurement(
-            self.site_xpos, self.site_xmat, self.qpos, self.qvel, self._jac, self._wrench, self.bias
+            self.site_xpos,
+            self.site_xmat,
+            self.qpos,
+            self.qvel,
+            self._jac,
+            self._wrench,
+            self.bias,
+            (self.sigma_f, self.sigma_tau),
         )
 
     def truth(self, state=None):
