@@ -24,6 +24,7 @@ import jax
 import numpy as np
 
 from jaxident import report, runner, stats, validation
+from jaxident.physics import get_physics
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, get_scenario
 from jaxident.trials import sample_trials
@@ -31,6 +32,9 @@ from jaxident.types import Gains
 
 SETTINGS = "settings.json"
 VERSION = 1
+# Settings a study recorded before they existed had, implicitly (a resume
+# compares against these): the default physics (docs/ALGORITHM.md §3).
+LEGACY_SETTINGS = {"physics": "default"}
 
 # Largest chunk `--chunk auto` picks, per plant and backend (trials per call,
 # all devices together). Throughput stops growing well before memory runs out
@@ -100,8 +104,10 @@ def settings_for(
     robot: list | None = None,
     loop: str = DEFAULT_LOOP,
     max_force: float | None = None,
+    physics: str = "default",
 ) -> dict:
     """Every setting a study's results depend on, as JSON data (``chunk`` None: auto)."""
+    get_physics(physics)
     for name in scenarios:
         get_scenario(name).with_loop(loop, max_force)
     horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
@@ -117,6 +123,7 @@ def settings_for(
         "robot": robot,
         "loop": loop,
         "max_force": None if max_force is None else float(max_force),
+        "physics": physics,
         "scenarios": list(scenarios),
         "trials": int(trials),
         "seed": int(seed),
@@ -173,7 +180,7 @@ def prepare(out, settings: dict) -> dict:
     path = out / SETTINGS
     if not path.exists():
         return settings
-    old = json.loads(path.read_text())
+    old = {**LEGACY_SETTINGS, **json.loads(path.read_text())}
     new = dict(settings)
     if new["chunk"] is None:
         new["chunk"] = old.get("chunk")

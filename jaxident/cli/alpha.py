@@ -23,6 +23,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, "mjx")
     options.add_robot(p)
     options.add_loop(p)
+    options.add_physics(p)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
     p.add_argument("--trials", type=positive_int, default=64, help="trials per α")
@@ -53,7 +54,9 @@ def run(args) -> int:
     enable_compilation_cache()
     sc = get_scenario(args.scenario).with_loop(args.loop, args.max_force)
     robot = options.robot_file(args.robot)
-    plant, ranges = make_plant(args.plant, None, 1, robot, args.rod_site, args.surface_site)
+    plant, ranges = make_plant(
+        args.plant, None, 1, robot, args.rod_site, args.surface_site, physics=args.physics
+    )
     validation.check_gains(gains)
     trials = checked_trials(plant, ranges, sc, args.seed, args.trials)
     grid_alphas = np.linspace(0.0, 1.0, args.points).tolist()
@@ -68,6 +71,7 @@ def run(args) -> int:
     payload = dict(
         plant=args.plant,
         scenario=sc.name,
+        physics=args.physics,
         trials_per_alpha=args.trials,
         seed=args.seed,
         horizon_s=args.horizon,

@@ -48,6 +48,20 @@ def add_plant(p: argparse.ArgumentParser, default: str = "analytic") -> None:
     )
 
 
+def add_physics(p: argparse.ArgumentParser) -> None:
+    """``--physics {default,wide}`` (`jaxident.physics.PHYSICS`, docs/ALGORITHM.md §3)."""
+    from jaxident.physics import PHYSICS
+
+    p.add_argument(
+        "--physics",
+        choices=list(PHYSICS),
+        default="default",
+        help="per-trial physics of the object and the sensors (default: %(default)s, the "
+        "plant's own values; 'wide' draws friction, compliance, noise, biases, line contact "
+        "and backlash per trial from wide ranges, docs/ALGORITHM.md §3)",
+    )
+
+
 def add_robot(p: argparse.ArgumentParser) -> None:
     """``--robot PATH --rod-site NAME --surface-site NAME`` (README, "Your robot")."""
     p.add_argument(

@@ -24,6 +24,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     options.add_plant(r)
     options.add_robot(r)
     options.add_loop(r)
+    options.add_physics(r)
     r.add_argument(
         "--trials",
         type=positive_int,
@@ -104,7 +105,13 @@ def run(args) -> int:
     scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(
-        args.plant, args.control_hz, args.sensors, robot, args.rod_site, args.surface_site
+        args.plant,
+        args.control_hz,
+        args.sensors,
+        robot,
+        args.rod_site,
+        args.surface_site,
+        physics=args.physics,
     )
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
@@ -118,6 +125,7 @@ def run(args) -> int:
         "control_hz": float(round(1.0 / plant.dt, 6)),
         "loop": args.loop,
         "max_force": args.max_force,
+        "physics": args.physics,
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()

@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
     )
     options.add_plant(s)
     options.add_loop(s)
+    options.add_physics(s)
     options.add_robot(s)
     s.add_argument(
         "--scenarios", default=DEFAULT_SCENARIOS, help="comma-separated (default: %(default)s)"
@@ -129,7 +130,13 @@ def run_study(args) -> int:
     enable_compilation_cache()
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(
-        args.plant, args.control_hz, args.sensors, robot, args.rod_site, args.surface_site
+        args.plant,
+        args.control_hz,
+        args.sensors,
+        robot,
+        args.rod_site,
+        args.surface_site,
+        physics=args.physics,
     )
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if not names:
@@ -150,6 +157,7 @@ def run_study(args) -> int:
         robot=None if robot is None else [str(robot), args.rod_site, args.surface_site],
         loop=args.loop,
         max_force=args.max_force,
+        physics=args.physics,
     )
     t0 = time.perf_counter()
     summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))
@@ -173,7 +181,11 @@ def run_replay(args) -> int:
     enable_compilation_cache()
     st = study.load_settings(args.dir)
     plant, ranges = make_plant(
-        st["plant"], st["control_hz"], st["sensors"], *(st.get("robot") or (None, None, None))
+        st["plant"],
+        st["control_hz"],
+        st["sensors"],
+        *(st.get("robot") or (None, None, None)),
+        physics=st.get("physics", "default"),
     )
     got = replay.replay(
         args.dir, plant, ranges, args.scenario, args.index, args.seed, args.record_hz

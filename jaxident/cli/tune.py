@@ -31,6 +31,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, d.plant)
     options.add_robot(p)
     options.add_loop(p)
+    options.add_physics(p)
     p.add_argument("--scenario", default=d.scenario, help="default: %(default)s")
     p.add_argument("--steps", type=positive_int, default=d.steps, help="default: %(default)s")
     p.add_argument(
@@ -130,6 +131,7 @@ def config_from_args(args) -> TuneConfig:
         loss=loss,
         loop=args.loop,
         max_force=args.max_force,
+        physics=args.physics,
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,
@@ -164,7 +166,9 @@ def run(args) -> int:
     cfg = config_from_args(args)
     out = run_directory(args)
     enable_compilation_cache()
-    plant, ranges = make_plant(cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args())
+    plant, ranges = make_plant(
+        cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args(), physics=cfg.physics
+    )
     Horizon(cfg.horizon, cfg.record_hz).layout(plant.dt)  # fail early on bad rates
     print(
         f"tuning {', '.join(cfg.free)} on {cfg.scenario} ({cfg.plant} plant): {cfg.steps} steps "

@@ -98,8 +98,8 @@ def read_config(out: Path) -> dict:
 
 
 # Settings a run saved before they existed had, implicitly: the paper's loop, no
-# force limit (docs/ALGORITHM.md §2.5–2.6).
-LEGACY_DEFAULTS = {"loop": "paper", "max_force": None}
+# force limit (docs/ALGORITHM.md §2.5–2.6), the default physics (§3).
+LEGACY_DEFAULTS = {"loop": "paper", "max_force": None, "physics": "default"}
 
 
 def check_resume_config(saved: dict, cfg) -> None:

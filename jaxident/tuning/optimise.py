@@ -55,6 +55,7 @@ class TuneConfig:
     start_gains: dict | None = None  # gains_json of where to start; None: the paper's
     loop: str = "safe"  # scenarios.LOOPS; a run saved before loops existed used "paper"
     max_force: float | None = None  # force limit of the references [N] (ALGORITHM.md §2.6)
+    physics: str = "default"  # physics.PHYSICS preset of the trials (ALGORITHM.md §3)
     robot: str | None = None  # robot MJCF of the mjx plant (None: the packaged robot)
     rod_site: str | None = None
     surface_site: str | None = None
