@@ -15,7 +15,7 @@ defaults. A named preset (`PHYSICS`, `get_physics`; ``--physics NAME`` on
 the command line) is resolved against those: ``"default"`` keeps every
 default, ``"wide"`` draws each modelled field from a wide range, absolute
 for friction, line offset and backlash, relative to the plant's default for
-stiffness, damping and noise (docs/ALGORITHM.md §3, "Per-trial physics").
+stiffness, damping and noise (docs/ALGORITHM.md §3.1, which tabulates them).
 The constant sensor biases stay where they were (`TrialParams.sensor_bias`,
 standard deviations ``TrialRanges.bias_f``, ``bias_tau``); a preset may
 widen them too.
@@ -259,7 +259,7 @@ PHYSICS: dict[str, PhysicsPreset] = {
     "default": PhysicsPreset("every value at the plant's default (one object, as in the paper)"),
     "wide": PhysicsPreset(
         "friction, compliance, noise, biases, line contact and backlash drawn per trial "
-        "from wide ranges (docs/ALGORITHM.md §3)",
+        "from wide ranges (docs/ALGORITHM.md §3.1)",
         absolute=(
             ("friction_t", (0.0, 6.0)),
             ("viscous_t", (0.0, 5.0)),
@@ -271,8 +271,10 @@ PHYSICS: dict[str, PhysicsPreset] = {
         relative=(
             ("stiffness_t", (0.3, 3.0)),
             ("stiffness_r", (0.3, 3.0)),
-            ("damping_t", (0.5, 2.0)),
-            ("damping_r", (0.5, 2.0)),
+            # Softer only: a stiffer damper feeds the command through to the wrench
+            # past the PI loops' bound (docs/ALGORITHM.md §3.1).
+            ("damping_t", (0.5, 1.0)),
+            ("damping_r", (0.5, 1.0)),
             ("sigma_f", (0.5, 3.0)),
             ("sigma_tau", (0.5, 3.0)),
         ),

@@ -49,7 +49,7 @@ def add_plant(p: argparse.ArgumentParser, default: str = "analytic") -> None:
 
 
 def add_physics(p: argparse.ArgumentParser) -> None:
-    """``--physics {default,wide}`` (`jaxident.physics.PHYSICS`, docs/ALGORITHM.md §3)."""
+    """``--physics {default,wide}`` (`jaxident.physics.PHYSICS`, docs/ALGORITHM.md §3.1)."""
     from jaxident.physics import PHYSICS
 
     p.add_argument(
@@ -58,7 +58,7 @@ def add_physics(p: argparse.ArgumentParser) -> None:
         default="default",
         help="per-trial physics of the object and the sensors (default: %(default)s, the "
         "plant's own values; 'wide' draws friction, compliance, noise, biases, line contact "
-        "and backlash per trial from wide ranges, docs/ALGORITHM.md §3)",
+        "and backlash per trial from wide ranges, docs/ALGORITHM.md §3.1)",
     )
 
 

@@ -54,8 +54,7 @@ friction F tanh(v/ε) is added to it as a velocity-dependent damping before
 every physics step. The other fields (the analytic plant's constraint
 stiffness and damping, line offset, backlash) have no counterpart here — the
 object's joints are exact, and the weld is the rod's grasp, not the joint —
-so `check_trials` refuses trials that set them (docs/ALGORITHM.md §3,
-"Per-trial physics").
+so `check_trials` refuses trials that set them (docs/ALGORITHM.md §3.1).
 """
 
 from __future__ import annotations
