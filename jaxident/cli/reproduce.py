@@ -24,6 +24,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     options.add_plant(r)
     options.add_robot(r)
     options.add_loop(r)
+    options.add_physics(r)
     r.add_argument(
         "--trials",
         type=positive_int,
@@ -112,7 +113,13 @@ def run(args) -> int:
     scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(
-        args.plant, args.control_hz, args.sensors, robot, args.rod_site, args.surface_site
+        args.plant,
+        args.control_hz,
+        args.sensors,
+        robot,
+        args.rod_site,
+        args.surface_site,
+        physics=args.physics,
     )
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
@@ -132,6 +139,7 @@ def run(args) -> int:
         "loop": args.loop,
         "max_force": args.max_force,
         "report_at_s": float(args.report_at or report.REPORT_TIME_S),
+        "physics": args.physics,
     }
     summaries, extra = {}, {}
     t_all = time.perf_counter()

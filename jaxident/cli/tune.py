@@ -30,6 +30,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, d.plant)
     options.add_robot(p)
     options.add_loop(p)
+    options.add_physics(p)
     p.add_argument(
         "--scenario",
         default=d.scenario,
@@ -134,6 +135,7 @@ def config_from_args(args) -> TuneConfig:
         loss=loss,
         loop=args.loop,
         max_force=args.max_force,
+        physics=args.physics,
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,
@@ -170,7 +172,9 @@ def run(args) -> int:
     cfg = config_from_args(args)
     out = run_directory(args)
     enable_compilation_cache()
-    plant, ranges = make_plant(cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args())
+    plant, ranges = make_plant(
+        cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args(), physics=cfg.physics
+    )
     Horizon(cfg.horizon, cfg.record_hz).layout(plant.dt)  # fail early on bad rates
     print(
         f"tuning {', '.join(cfg.free)} on {cfg.scenario} ({cfg.plant} plant): {cfg.steps} steps "
