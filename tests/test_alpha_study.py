@@ -22,6 +22,7 @@ QDOT_ATOL = 1e-4
 HORIZON = Horizon(seconds=25.5, record_hz=10.0)
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_sweep_matches_one_rollout_per_alpha():
     plant = AnalyticPlant()
     sc = get_scenario("simultaneous")
@@ -54,6 +55,7 @@ def test_sweep_rejects_alpha_outside_unit_interval_and_short_horizons():
         alpha_study.alpha_sweep(plant, sc, trials, [0.5], horizon=Horizon(2.0))
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_cli_writes_sweep_with_tuned_alpha(tmp_path):
     import json
 

@@ -118,6 +118,7 @@ def fast():
     return _run_all(0, "simultaneous", 0.5)
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_batch_baseline_equals_loop_baseline(fast):
     """mujoco.batch with per-simulation fields is MuJoCo C one trial at a time."""
     for k in fast["batch"]:

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import jaxident as ji
 from jaxident import cli, runner
@@ -29,6 +30,7 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
     np.testing.assert_allclose(got, trace.theta_k[:, -1].mean(), rtol=0, atol=1e-6)
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_reproduce_reports_at_another_time(tmp_path, capsys):
     """--report-at adds the errors at that time (and takes the tails there)."""
     args = ["reproduce", "--trials", "2", "--horizon", "1", "--scenarios", "rotational"]

@@ -59,6 +59,7 @@ def _u0(dtype):
     return jnp.log(jnp.stack([getattr(g, n) for n in NAMES]))
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 @pytest.mark.usefixtures("x64")
 def test_gradient_matches_finite_differences_and_vmap():
     trials = jaxident.sample_trials(0, _N_TRIALS, dtype=jnp.float64)
@@ -117,8 +118,9 @@ def _mode_loss(u, trials, mode):
     return jnp.mean(jax.vmap(one)(trials))
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 @pytest.mark.usefixtures("x64")
-@pytest.mark.parametrize("mode", ["step", pytest.param("none", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("mode", ["step", "none"])
 def test_checkpoint_modes_give_the_same_gradient(mode):
     trials = jaxident.sample_trials(1, 2, dtype=jnp.float64)
     u0 = _u0(jnp.float64)

@@ -135,6 +135,7 @@ def _commands(plant, meas, n):
     return np.array([np.sin(2 * np.pi * k * plant.dt / 0.5) * qd for k in range(n)])
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_mjx_matches_mujoco_c(plant, trials, states, step, measure):
     """Same model, initial state and joint-velocity commands, 1000 physics steps."""
     s, tr = _take(states, 0), _take(trials, 0)

@@ -83,6 +83,7 @@ _SHARDED = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_sharded_over_four_host_devices_matches_one_device():
     env = dict(os.environ)
     env["XLA_FLAGS"] = jaxconfig.xla_flags("--xla_force_host_platform_device_count=4")
@@ -101,6 +102,7 @@ MIXED_ATOL = 1e-5
 MIXED_WRENCH_ATOL = {"f": 2e-3, "tau": 5e-4}  # N, N m
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_scenarios_in_one_batch_match_separate_runs():
     """The data path (jnp.where on per-trial flags) equals each scenario's static path."""
     h = ji.Horizon(1.0)

@@ -27,6 +27,7 @@ REPLAY_ATOL = 1e-5  # rad, m
 REPLAY_FORCE_ATOL = 2e-3  # N: the stiff constraint springs turn 1e-7 m into 5e-4 N
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_segmented_rollout_equals_one_scan_bit_for_bit():
     """Seven periods a call (not a divisor of 50), the carry back each time: the same bits."""
     sc, h = ji.get_scenario("simultaneous"), ji.Horizon(0.5)
@@ -212,6 +213,7 @@ def _env():
     return env
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_killed_study_resumes_to_the_same_summary_bit_for_bit(tmp_path):
     """A real process, a real SIGKILL once some chunks are on disk, the same command again."""
     full, cut = tmp_path / "full", tmp_path / "cut"

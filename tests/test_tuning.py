@@ -122,6 +122,7 @@ def test_mixed_gradient_matches_finite_differences():
         check_fd_gradient(plant, ranges, scenario=ALL, free=("gamma_t", "gamma_k", "alpha"))
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_mixed_loss_is_the_sum_of_the_scenarios_losses():
     """The mixed batch's loss equals the sum of the single-scenario losses of its blocks."""
     plant, ranges = analytic()
@@ -257,6 +258,7 @@ def _cfg(**kw):
     return tuning.TuneConfig(**{**base, **kw})
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_resume_gives_the_same_parameters(tmp_path):
     plant, ranges = analytic()
     cfg = _cfg()
@@ -327,6 +329,7 @@ def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
         cli.build_parser().parse_args(["tune", "--checkpoint", "always"])
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_nonfinite_step_is_skipped_and_counted():
     plant, ranges = analytic()
     cfg = _cfg()
@@ -402,6 +405,7 @@ def legacy_run(tmp_path):
     return out
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_legacy_pickle_checkpoint_resumes_to_the_same_end(legacy_run):
     assert (legacy_run / checkpoint.LEGACY_CHECKPOINT_FILE).exists()
     res = _resume(legacy_run)
@@ -418,6 +422,7 @@ def _rewrite_npz(path: Path, edit) -> None:
     np.savez(path, **arrays)
 
 
+@pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_new_checkpoint_without_a_gains_field_resumes(legacy_run):
     """A checkpoint that predates a `Gains` field takes it from the run's start gains."""
     cfg = tuning.TuneConfig.from_json(json.loads((legacy_run / tuning.CONFIG_FILE).read_text()))
