@@ -209,3 +209,19 @@ def report_rejected(scenario: str, rejected: list[int]) -> None:
             f"of the seed: {shown}",
             file=sys.stderr,
         )
+
+
+def plant_from_args(args):
+    """The plant and its trial ranges from ``--plant``, ``--control-hz``, ``--sensors``,
+    ``--robot``/``--rod-site``/``--surface-site`` and ``--physics``."""
+    from jaxident.plants.factory import make_plant
+
+    return make_plant(
+        args.plant,
+        args.control_hz,
+        args.sensors,
+        robot_file(args.robot),
+        args.rod_site,
+        args.surface_site,
+        physics=args.physics,
+    )

@@ -103,7 +103,6 @@ def run(args) -> int:
     from jaxident import report, runner, validation
     from jaxident.cli import study as study_cli
     from jaxident.jaxconfig import enable_compilation_cache
-    from jaxident.plants.factory import make_plant
     from jaxident.rollout import Horizon
     from jaxident.trials import checked_trials
 
@@ -111,16 +110,7 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
-    robot = options.robot_file(args.robot)
-    plant, ranges = make_plant(
-        args.plant,
-        args.control_hz,
-        args.sensors,
-        robot,
-        args.rod_site,
-        args.surface_site,
-        physics=args.physics,
-    )
+    plant, ranges = options.plant_from_args(args)
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
     validation.check_rates(plant.dt, horizon.seconds, horizon.record_hz)

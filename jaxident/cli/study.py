@@ -124,20 +124,11 @@ def reproduce_progress(total_trials: int, horizon, plant: str, dt: float):
 def run_study(args) -> int:
     from jaxident import study
     from jaxident.jaxconfig import enable_compilation_cache
-    from jaxident.plants.factory import make_plant
 
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     robot = options.robot_file(args.robot)
-    plant, ranges = make_plant(
-        args.plant,
-        args.control_hz,
-        args.sensors,
-        robot,
-        args.rod_site,
-        args.surface_site,
-        physics=args.physics,
-    )
+    plant, ranges = options.plant_from_args(args)
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if not names:
         raise ValueError("--scenarios is empty")
