@@ -48,12 +48,12 @@ def _workload(plant_name: str) -> dict:
     gains = ji.paper_gains()
     if plant_name == "analytic":
         runs = [
-            (sc, checked_trials(plant, ranges, sc, 0, 4)) for sc in map(ji.get_scenario, _SCENARIOS)
+            (sc, checked_trials(plant, ranges, sc, 0, 4)[0]) for sc in map(ji.get_scenario, _SCENARIOS)
         ]
         results, _ = runner.run_scenarios(plant, gains, runs, Horizon(3.0), chunk=12)
         return {sc.name: _final(trace) for (sc, _), (trace, _) in zip(runs, results, strict=True)}
     sc = ji.get_scenario("simultaneous")
-    trials = checked_trials(plant, ranges, sc, 0, 2)
+    trials, _ = checked_trials(plant, ranges, sc, 0, 2)
     trace, _, _ = runner.run(plant, gains, trials, sc, Horizon(0.3), chunk=2)
     return {sc.name: _final(trace)}
 
