@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # The GPU measurements of benchmarks/README.md, one step per call (each under 10 minutes on an H200).
-# Needs the wheels of README "Offline GPU machine" in .whl (see benchmarks/README.md), then:
+# On a machine with JAX (CUDA) but no package access: put the wheels of mujoco, mujoco-mjx, optax,
+# chex, matplotlib and their dependencies in .whl (`pip download --only-binary=:all: -d .whl ...`
+# elsewhere, for the machine's Python), then:
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7, and --max-force 20 at 2 048 trials
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
