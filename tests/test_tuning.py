@@ -123,16 +123,23 @@ def test_mixed_gradient_matches_finite_differences():
 
 
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
-def test_mixed_loss_is_the_sum_of_the_scenarios_losses():
-    """The mixed batch's loss equals the sum of the single-scenario losses of its blocks."""
+@pytest.mark.parametrize("penalties", ["batch", "scenario"])
+def test_mixed_loss_is_the_sum_of_the_scenarios_losses(penalties):
+    """The mixed batch's loss equals the sum of the single-scenario losses of its
+    blocks: without penalties (infinite limits), and with per-scenario penalties
+    active (each block against its own limits)."""
     plant, ranges = analytic()
     cfg = _cfg(scenario="all", batch=3 * BATCH)
     trials = tuning.trials_for(cfg, ranges, cfg.seed, 3 * BATCH)
     fixed = paper_gains()
     u = tuning.to_unconstrained(fixed, cfg.free)
-    limits = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
-    mixed = tuning.Problem(plant, cfg.scenario_object(), HORIZON, cfg.free)
-    got = float(tuning.make_eval(mixed)(u, fixed, trials, limits)[0])
+    if penalties == "batch":
+        limits = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+    else:  # below every scenario's peaks: every block's penalty is active
+        limits = tuning.Limits(jnp.asarray([0.2, 0.3, 0.25]), jnp.asarray([1e-4, 2e-4, 3e-4]))
+    loss = tuning.LossConfig(penalties=penalties, w_qdot=1.0)
+    mixed = tuning.Problem(plant, cfg.scenario_object(), HORIZON, cfg.free, loss)
+    got, aux = tuning.make_eval(mixed)(u, fixed, trials, limits)
     want = 0.0
     for j, sc in enumerate(cfg.scenarios()):
         block = jax.tree_util.tree_map(lambda x, j=j: x[j * BATCH : (j + 1) * BATCH], trials)
@@ -140,9 +147,20 @@ def test_mixed_loss_is_the_sum_of_the_scenarios_losses():
         flat = jax.tree_util.tree_leaves
         for a, b in zip(flat(block), flat(alone), strict=True):
             np.testing.assert_array_equal(a, b)  # the blocks are the scenarios' own draws
-        one = tuning.Problem(plant, sc, HORIZON, cfg.free)
-        want += float(tuning.make_eval(one)(u, fixed, block, limits)[0])
-    np.testing.assert_allclose(got, want, rtol=_MIXED_RTOL)
+        one = tuning.Problem(plant, sc, HORIZON, cfg.free, loss)
+        own = jax.tree_util.tree_map(lambda x, j=j: x[j] if x.ndim else x, limits)
+        want += float(tuning.make_eval(one)(u, fixed, block, own)[0])
+    if penalties == "scenario":
+        assert float(aux["penalty"]) > 0.1 * float(got)  # the penalties are in the sum
+    np.testing.assert_allclose(float(got), want, rtol=_MIXED_RTOL)
+
+
+def test_unknown_penalties_name_the_choices():
+    loss = tuning.LossConfig(penalties="trial")
+    with pytest.raises(
+        ValueError, match="unknown --penalties 'trial'; choose one of batch, scenario"
+    ):
+        _cfg(loss=loss).check()
 
 
 def test_scenario_all_needs_multiples_of_three():

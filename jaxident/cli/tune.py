@@ -52,10 +52,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue the run in --out")
     p.add_argument(
         "--start-gains",
-        type=Path,
         default=None,
-        help="start from these gains (a JSON file such as another run's tuned.json) instead "
-        "of the paper's",
+        help="start from these gains (a JSON file such as another run's tuned.json, or a "
+        "preset: 'tuned') instead of the paper's",
     )
     p.add_argument(
         "--horizon", type=positive_float, default=d.horizon, help="seconds (default: %(default)s)"
@@ -94,6 +93,13 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--force-ratio", type=positive_float, default=L.force_ratio)
     p.add_argument("--w-qdot", type=float, default=L.w_qdot)
     p.add_argument("--qdot-ratio", type=positive_float, default=L.qdot_ratio)
+    p.add_argument(
+        "--penalties",
+        choices=["batch", "scenario"],
+        default=L.penalties,
+        help="with --scenario all: one force/joint-speed penalty per scenario against "
+        "that scenario's own paper-gains peak (default), or one on the whole batch",
+    )
     p.set_defaults(run=run)
     return p
 
@@ -108,6 +114,7 @@ def config_from_args(args) -> TuneConfig:
         force_ratio=args.force_ratio,
         w_qdot=args.w_qdot,
         qdot_ratio=args.qdot_ratio,
+        penalties=args.penalties,
     )
     start = None
     if args.start_gains is not None:

@@ -100,6 +100,8 @@ def read_config(out: Path) -> dict:
 # Settings a run saved before they existed had, implicitly: the paper's loop, no
 # force limit (docs/ALGORITHM.md §2.5–2.6), the default physics (§3).
 LEGACY_DEFAULTS = {"loop": "paper", "max_force": None, "physics": "default"}
+# Loss settings a run recorded before they existed had, implicitly.
+LEGACY_LOSS_DEFAULTS = {"penalties": "batch"}
 
 
 def check_resume_config(saved: dict, cfg) -> None:
@@ -113,6 +115,8 @@ def check_resume_config(saved: dict, cfg) -> None:
     """
     now = json.loads(json.dumps(cfg.to_json()))
     saved = {**LEGACY_DEFAULTS, **saved}
+    if isinstance(saved.get("loss"), dict):
+        saved["loss"] = {**LEGACY_LOSS_DEFAULTS, **saved["loss"]}
     diffs = []
     for key in sorted(set(saved) | set(now)):
         if key in ("steps", "checkpoint"):

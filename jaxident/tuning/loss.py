@@ -39,6 +39,12 @@ class LossConfig:
       force_limit: absolute limit [N]; overrides force_ratio.
       w_qdot: weight of the same penalty on max_t ‖q̇‖_∞ (0: off).
       qdot_ratio, qdot_limit: as for the force.
+      penalties: for a mixed batch (``--scenario all``), ``"scenario"``
+        (default): one penalty per scenario block on its own mean peak
+        against its own limit (the paper gains' peak in that scenario × the
+        ratio), summed, so that no scenario can spend the allowance another
+        leaves unused; ``"batch"``: one on the whole batch's mean peak (runs
+        recorded before the option existed). The same for a single scenario.
     """
 
     w_theta: float = 1.0
@@ -50,13 +56,17 @@ class LossConfig:
     w_qdot: float = 0.0
     qdot_ratio: float = 1.5
     qdot_limit: float | None = None
+    penalties: str = "scenario"
+
+
+PENALTIES = ("batch", "scenario")
 
 
 class Limits(NamedTuple):
     """Penalty thresholds, traced so that changing them does not recompile."""
 
-    force: Array  # shape=(), N
-    qdot: Array  # shape=(), rad/s or m/s (the plant's joint units)
+    force: Array  # shape=() or (scenarios,) with per-scenario penalties, N
+    qdot: Array  # shape as force, rad/s or m/s (the plant's joint units)
 
 
 def time_weights(times: Array, power: float) -> Array:
@@ -119,9 +129,13 @@ def batch_loss(
     n_sc = len(scenario) if isinstance(scenario, tuple) else 1
     err = n_sc * jnp.mean(trial_errors(trace, scenario, cfg))
     f_pk, qd_pk = peaks(trace)
-    f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
-    pen_f = cfg.w_force * jax.nn.relu(f_mean / limits.force - 1.0) ** 2 if cfg.w_force else 0.0
-    pen_q = cfg.w_qdot * jax.nn.relu(qd_mean / limits.qdot - 1.0) ** 2 if cfg.w_qdot else 0.0
+    if cfg.penalties == "scenario" and n_sc > 1:  # each block's mean, shape (n_sc,)
+        f_mean, qd_mean = (jnp.mean(x.reshape((n_sc, -1) + x.shape[1:]), 1) for x in (f_pk, qd_pk))
+    else:
+        f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
+    hinge = lambda x, lim: jnp.sum(jax.nn.relu(x / lim - 1.0) ** 2)
+    pen_f = cfg.w_force * hinge(f_mean, limits.force) if cfg.w_force else 0.0
+    pen_q = cfg.w_qdot * hinge(qd_mean, limits.qdot) if cfg.w_qdot else 0.0
     loss = err + pen_f + pen_q
     aux = dict(error=err, force_peak=f_mean, qdot_peak=qd_mean, penalty=pen_f + pen_q)
     return loss, aux

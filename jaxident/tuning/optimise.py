@@ -17,6 +17,7 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from jaxident.gains_io import gains_from_json
@@ -24,8 +25,15 @@ from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import reachable_trials, sample_trials
 from jaxident.tuning import checkpoint
-from jaxident.tuning.checkpoint import LEGACY_DEFAULTS, to_jax, to_numpy
-from jaxident.tuning.loss import Limits, LossConfig, Problem, loss_fn, value_and_grad
+from jaxident.tuning.checkpoint import LEGACY_DEFAULTS, LEGACY_LOSS_DEFAULTS, to_jax, to_numpy
+from jaxident.tuning.loss import (
+    PENALTIES,
+    Limits,
+    LossConfig,
+    Problem,
+    loss_fn,
+    value_and_grad,
+)
 from jaxident.tuning.params import DEFAULT_FREE, to_unconstrained
 from jaxident.types import Gains, TrialParams, paper_gains
 
@@ -86,6 +94,10 @@ class TuneConfig:
     def check(self) -> None:
         """Refuse settings that cannot run, naming the fix."""
         sc = self.scenario_object()  # unknown names raise here
+        if self.loss.penalties not in PENALTIES:
+            raise ValueError(
+                f"unknown --penalties {self.loss.penalties!r}; choose one of {', '.join(PENALTIES)}"
+            )
         if isinstance(sc, tuple):
             for what, n in (("--batch", self.batch), ("--val-trials", self.val_trials)):
                 if n % len(sc):
@@ -103,8 +115,15 @@ class TuneConfig:
     def from_json(d: dict) -> TuneConfig:
         d = dict(d)
         d["free"] = tuple(d["free"])
-        d["loss"] = LossConfig(**d["loss"])
+        d["loss"] = LossConfig(**{**LEGACY_LOSS_DEFAULTS, **d["loss"]})
         return TuneConfig(**{**LEGACY_DEFAULTS, **d})
+
+
+def _json_finite(v):
+    """``v`` (None, a number or a list of them) with non-finite numbers as None."""
+    if isinstance(v, list):
+        return [_json_finite(x) for x in v]
+    return v if v is None or math.isfinite(v) else None
 
 
 # Seeds of the trial sets: training minibatches use ``seed`` (trials
@@ -271,8 +290,8 @@ def tune(
         _, aux0 = eval_fn(to_unconstrained(paper, cfg.free), paper, val, Limits(big, big))
         L = cfg.loss
         limits = Limits(
-            jnp.asarray(L.force_limit or L.force_ratio * float(aux0["force_peak"]), big.dtype),
-            jnp.asarray(L.qdot_limit or L.qdot_ratio * float(aux0["qdot_peak"]), big.dtype),
+            jnp.asarray(L.force_limit or L.force_ratio * np.asarray(aux0["force_peak"]), big.dtype),
+            jnp.asarray(L.qdot_limit or L.qdot_ratio * np.asarray(aux0["qdot_peak"]), big.dtype),
         )
         val0, _ = eval_fn(u0, fixed, val, limits)
         state = dict(
@@ -304,7 +323,8 @@ def tune(
         rec = dict(
             step=k,
             loss=loss if math.isfinite(loss) else None,
-            **{n: float(v) for n, v in aux.items()},
+            # scalars, or one value per scenario (per-scenario peaks)
+            **{n: np.asarray(v, np.float64).tolist() for n, v in aux.items()},
         )
         msg = f"step {k + 1:4d}/{cfg.steps}  loss {loss:.5f}"
         if (k + 1) % cfg.val_every == 0 or k + 1 == cfg.steps:
@@ -323,9 +343,7 @@ def tune(
             msg += f"  non-finite skipped {skipped}"
         msg += f"  {time.perf_counter() - t0:.1f} s"
         rec["nonfinite_skipped"] = skipped
-        state["history"].append(
-            {k2: (v2 if v2 is None or math.isfinite(v2) else None) for k2, v2 in rec.items()}
-        )
+        state["history"].append({k2: _json_finite(v2) for k2, v2 in rec.items()})
         state["step"] = k + 1
         state["u"], state["opt_state"] = to_numpy(u), to_numpy(opt_state)
         if out is not None:

@@ -118,9 +118,11 @@ def write_report(
     n_loss = round(cfg.horizon * cfg.record_hz)
     limits = res.limits
 
-    def loss_of(tr: Trace, scenario: Scenario) -> float:
+    def loss_of(tr: Trace, scenario: Scenario, j: int) -> float:
+        """One scenario's loss, against its own limits when they are per scenario."""
         short = jax.tree_util.tree_map(lambda x: jnp.asarray(x[:, :n_loss]), tr)
-        return float(batch_loss(short, scenario, cfg.loss, limits)[0])
+        own = jax.tree_util.tree_map(lambda x: x[j] if jnp.ndim(x) else x, limits)
+        return float(batch_loss(short, scenario, cfg.loss, own)[0])
 
     # Per scenario: its own training and held-out trials (val_trials each, or
     # a third each for `--scenario all`); a mixed run's losses are their sums.
@@ -129,15 +131,15 @@ def write_report(
     tr_loss = {name: 0.0 for name, _ in compared}
     ho_loss, ho_theta, ho_force, peaks = dict(tr_loss), {}, {}, {}
     test_traces = {}
-    for sc in scenarios:
+    for j, sc in enumerate(scenarios):
         one = dataclasses.replace(cfg, scenario=sc.name)
         train = trials_for(one, ranges, cfg.seed, per, plant=plant)
         test = trials_for(one, ranges, cfg.seed + TEST_SEED_OFFSET, per, plant=plant)
         for name, g in compared:
-            tr_loss[name] += loss_of(evaluate(plant, g, train, sc, long), sc)
+            tr_loss[name] += loss_of(evaluate(plant, g, train, sc, long), sc, j)
             tt = evaluate(plant, g, test, sc, long)
             test_traces[sc.name, name] = tt
-            ho_loss[name] += loss_of(tt, sc)
+            ho_loss[name] += loss_of(tt, sc, j)
             ho_theta.setdefault(name, {})[sc.name] = theta_summary(tt, sc)
             peaks.setdefault(name, []).append(np.max(tt.force_peak, -1))
     for name, _ in compared:
@@ -151,7 +153,10 @@ def write_report(
         heldout_theta=ho_theta,
         heldout_force_peak=ho_force,
         config=cfg.to_json(),
-        limits={"force": float(limits.force), "qdot": float(limits.qdot)},
+        limits={
+            "force": np.asarray(limits.force).tolist(),
+            "qdot": np.asarray(limits.qdot).tolist(),
+        },
         steps_done=len([h for h in res.history if h["step"] >= 0]),
         stopped_early=res.stopped_early,
         nonfinite_skipped=res.nonfinite_skipped,
