@@ -1,4 +1,5 @@
-"""Gains as JSON: the format of ``tuned.json`` and of ``--gains`` / ``--start-gains`` files."""
+"""Gains as JSON: the format of ``tuned.json``, of ``--gains`` / ``--start-gains`` files
+and of the shipped presets (``--gains tuned``, `jaxident.presets`)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,15 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from jaxident import presets
 from jaxident.types import Gains, paper_gains
+
+# The schema of a preset file (`jaxident.presets`); a file that names another
+# schema was written by another version and is refused.
+PRESET_SCHEMA = "jaxident.gains-preset/1"
+# What a preset file holds besides its gains (`check_preset`).
+PRESET_KEYS = ("schema", "name", "description", "gains", "made_by", "heldout")
+REMAKE = "python -m jaxident.studies.preset make --out DIR"
 
 
 def gains_json(g: Gains, names: Sequence[str] | None = None) -> dict:
@@ -34,10 +43,60 @@ def gains_from_json(values: dict) -> Gains:
 
 
 def gains_from_file_data(data) -> Gains:
-    """The gains of a parsed gains file: its ``tuned``, else ``gains``, else top-level entries."""
+    """The gains of a parsed gains file: a preset's ``gains`` (checked by `check_preset`
+    when the file names a ``schema``), else its ``tuned``, else ``gains``, else top-level
+    entries."""
     if not isinstance(data, dict):
         raise ValueError(f"a gains file holds a JSON object, got {type(data).__name__}")
+    if "schema" in data:
+        return gains_from_json(check_preset(data)["gains"])
     return gains_from_json(data.get("tuned", data.get("gains", data)))
+
+
+def check_preset(data) -> dict:
+    """``data`` if it is a preset in `PRESET_SCHEMA` with valid gains.
+
+    Raises:
+      ValueError: naming what is wrong and the command that remakes a preset.
+    """
+    fix = f"remake it with '{REMAKE}' (it writes DIR/preset.json)"
+    if not isinstance(data, dict):
+        raise ValueError(f"a preset file holds a JSON object, got {type(data).__name__}; {fix}")
+    if data.get("schema") != PRESET_SCHEMA:
+        raise ValueError(
+            f"preset schema {data.get('schema')!r} is not {PRESET_SCHEMA!r} (written by another "
+            f"version of jaxident?); {fix}"
+        )
+    missing = [k for k in PRESET_KEYS if k not in data]
+    if missing:
+        raise ValueError(f"preset is missing {', '.join(missing)}; {fix}")
+    for key in ("gains", "made_by", "heldout"):
+        if not isinstance(data[key], dict):
+            raise ValueError(f"preset {key!r} must be a JSON object; {fix}")
+    try:
+        gains_from_json(data["gains"])
+    except ValueError as e:
+        raise ValueError(f"preset gains: {e}; {fix}") from None
+    return data
+
+
+def load_preset(name: str) -> tuple[Gains, dict | None]:
+    """The gains of the shipped preset ``name`` and its file's data (None for ``paper``).
+
+    Raises:
+      ValueError: for an unknown name (listing `jaxident.presets.NAMES`) or a
+        broken file.
+    """
+    if name == presets.PAPER:
+        return paper_gains(), None
+    if name not in presets.NAMES:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(presets.NAMES)}")
+    path = presets.path(name)
+    try:
+        data = check_preset(json.loads(path.read_text()))
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
+    return gains_from_json(data["gains"]), data
 
 
 def load_gains(path: str | Path | None) -> Gains:

@@ -3,7 +3,7 @@
 Every ``import`` statement counts, those inside functions included. Layers,
 lowest first (a module may import its own layer or any below it):
 
-0. ``types``, ``physics``, ``geometry``, ``smallmat``, ``scenarios``, ``jaxconfig``
+0. ``types``, ``physics``, ``geometry``, ``smallmat``, ``scenarios``, ``jaxconfig``, ``presets``
 1. ``kalman``, ``adaptive``, ``ects``, ``kinematics``, ``validation``, ``trials``, ``models``
 2. ``controller``, ``plants.*``, ``metrics``
 3. ``rollout``
@@ -23,7 +23,17 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "jaxident"
 
 LAYERS = {
-    0: ["types", "physics", "geometry", "smallmat", "scenarios", "jaxconfig", "stats", "progress"],
+    0: [
+        "types",
+        "physics",
+        "geometry",
+        "smallmat",
+        "scenarios",
+        "jaxconfig",
+        "stats",
+        "progress",
+        "presets",
+    ],
     1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials"],
     2: ["controller", "plants", "metrics", "models"],
     3: ["rollout"],

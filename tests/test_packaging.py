@@ -40,7 +40,8 @@ def test_each_model_file_exists_once():
 
 @pytest.mark.slow
 def test_wheel_ships_the_model_and_finds_it(tmp_path):
-    """Build the wheel, unpack it, import it from outside the checkout and load the model."""
+    """Build the wheel, unpack it, import it from outside the checkout, load the model
+    and the shipped gain preset."""
     out = subprocess.run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "-w", str(tmp_path / "whl"), str(ROOT)],
         capture_output=True,
@@ -51,10 +52,13 @@ def test_wheel_ships_the_model_and_finds_it(tmp_path):
     (wheel,) = (tmp_path / "whl").glob("jaxident-*.whl")
     with zipfile.ZipFile(wheel) as z:
         assert f"jaxident/mjcf/{models.MODEL_FILE}" in z.namelist()
+        assert "jaxident/presets/tuned.json" in z.namelist()
         z.extractall(tmp_path / "site")
     code = (
         "import jaxident.models as m, pathlib; p = m.model_path(); m.load_model(); "
-        f"assert pathlib.Path({str(tmp_path / 'site')!r}) in p.parents, p; print('ok')"
+        "from jaxident import gains_io, presets; gains_io.load_preset('tuned'); "
+        f"site = pathlib.Path({str(tmp_path / 'site')!r}); "
+        "assert site in p.parents, p; assert site in presets.path('tuned').parents; print('ok')"
     )
     env = dict(os.environ, PYTHONPATH=str(tmp_path / "site"))
     run = subprocess.run(

@@ -48,7 +48,8 @@ def _workload(plant_name: str) -> dict:
     gains = ji.paper_gains()
     if plant_name == "analytic":
         runs = [
-            (sc, checked_trials(plant, ranges, sc, 0, 4)[0]) for sc in map(ji.get_scenario, _SCENARIOS)
+            (sc, checked_trials(plant, ranges, sc, 0, 4)[0])
+            for sc in map(ji.get_scenario, _SCENARIOS)
         ]
         results, _ = runner.run_scenarios(plant, gains, runs, Horizon(3.0), chunk=12)
         return {sc.name: _final(trace) for (sc, _), (trace, _) in zip(runs, results, strict=True)}

@@ -29,8 +29,8 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--trials", type=positive_int, default=64, help="trials per α")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--horizon", type=float, default=30.0)
-    p.add_argument("--gains", type=Path, default=None, help="other gains (JSON; default paper)")
-    p.add_argument("--tuned", type=Path, default=None, help="tuned.json whose α to add")
+    p.add_argument("--gains", default=None, help=options.GAINS_HELP)
+    p.add_argument("--tuned", default=None, help="gains (a tuned.json or a preset) whose α to add")
     p.add_argument("--out", type=Path, default=Path("results"))
     p.set_defaults(run=run)
     return p

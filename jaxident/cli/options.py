@@ -179,20 +179,27 @@ def existing_dir(path: Path, option: str, what: str) -> Path:
 
 
 GAINS_FILE = "a gains JSON file (e.g. DIR/tuned.json written by 'jaxident tune')"
+GAINS_HELP = (
+    "gains: a preset ('paper', the default, or 'tuned', the shipped gain set of "
+    "docs/TUNING.md) or a JSON file (e.g. DIR/tuned.json from 'jaxident tune'; write "
+    "./NAME for a file called like a preset)"
+)
 
 
-def gains_file(path: Path | None, option: str = "--gains"):
-    """The gains of a file the user named (paper gains for None), checked at the boundary.
+def gains_file(path: Path | str | None, option: str = "--gains"):
+    """The gains a user named: a preset name (`jaxident.presets.NAMES`; None is
+    ``paper``) or a gains file, checked at the boundary.
 
     Raises:
       UsageError: for a file problem or gains the file cannot hold.
     """
-    from jaxident import gains_io
+    from jaxident import gains_io, presets
 
-    if path is None:
-        from jaxident.types import paper_gains
-
-        return paper_gains()
+    if path is None or str(path) in presets.NAMES:
+        try:
+            return gains_io.load_preset(presets.PAPER if path is None else str(path))[0]
+        except ValueError as e:  # a broken installation
+            raise UsageError(f"{option} {path}: {e}") from None
     data = read_json_file(path, option, GAINS_FILE)
     try:
         return gains_io.gains_from_file_data(data)

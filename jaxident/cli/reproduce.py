@@ -73,9 +73,8 @@ def add_parser(sub) -> argparse.ArgumentParser:
     )
     r.add_argument(
         "--gains",
-        type=Path,
         default=None,
-        help="JSON file of gains (e.g. DIR/tuned.json from 'jaxident tune')",
+        help=options.GAINS_HELP,
     )
     r.add_argument(
         "--out", type=Path, default=Path("results"), help="output directory (default: results)"

@@ -53,9 +53,7 @@ def add_parser(sub) -> None:
     s.add_argument("--initial-error", type=float, default=0.15, help="rad (default: 0.15)")
     s.add_argument("--control-hz", type=positive_float, default=None)
     s.add_argument("--sensors", type=int, choices=[1, 2], default=1)
-    s.add_argument(
-        "--gains", type=Path, default=None, help="JSON file of gains (default: the paper's)"
-    )
+    s.add_argument("--gains", default=None, help=options.GAINS_HELP)
     s.add_argument("--out", type=Path, required=True, help="the study's directory")
     s.add_argument(
         "--chunk",

@@ -1,0 +1,372 @@
+"""The shipped gain preset (``--gains tuned``): its held-out table, and the command that remakes it.
+
+    python -m jaxident.studies.preset heldout --plant analytic --out results/heldout
+    python -m jaxident.studies.preset make --out results/preset   # retune, evaluate, write
+
+``heldout`` runs the paper's gains and the preset on the same held-out trials
+(`HELDOUT`: a seed no tuning run draws from, 200 trials per scenario,
+``--physics wide``), at the initial errors of `HELDOUT` (0.15 rad first, the
+bar's), and writes ``heldout.json``, ``heldout.md`` (the tables of
+docs/TUNING.md) and ``heldout.png`` (θ against time, mean and 5–95 % band).
+Each row has, per scenario, the mean at `HELDOUT` ``report_at_s`` of every
+error the scenario estimates, the mean over trials of the peak ‖f‖, the
+number of finite trials, and the same means in a low- and a high-friction bin
+(`friction_bin`). `bars` checks the issue's bars (`BARS`).
+
+``make`` runs ``jaxident tune`` in the stages of `TUNE_STAGES` into
+``DIR/tune1``, ``DIR/tune2`` (resumable: rerun the same command), then
+``heldout`` on the analytic plant (add
+``--plants analytic,mjx`` for the robot's rows), and writes ``DIR/preset.json``
+in the schema of `jaxident.gains_io.check_preset`; copy it to
+``jaxident/presets/tuned.json`` to ship it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from jaxident import gains_io, runner
+from jaxident.gains_io import PRESET_SCHEMA, gains_json, load_preset
+from jaxident.plants.factory import make_plant
+from jaxident.report import report_index
+from jaxident.rollout import Horizon
+from jaxident.scenarios import get_scenario
+from jaxident.stats import estimated
+from jaxident.trials import checked_trials
+from jaxident.types import Gains, paper_gains
+
+SCENARIOS = ("translational", "rotational", "simultaneous")
+# The tuning behind the preset (`jaxident tune`; docs/TUNING.md), in stages:
+# each later stage starts from the previous stage's tuned.json
+# (``--start-gains``). Stage 1 tunes on a 20 s horizon with the linear time
+# weight; stage 2 refines on the full 30 s with a quadratic weight (late
+# accuracy, the 25 s figure, counts most), less weight on p̂_c, and a force
+# allowance per scenario (with one on the whole batch, the simultaneous
+# scenario's peak force grew to 5× the paper's under the rotational
+# scenario's larger share, docs/TUNING.md). Seeds of
+# stage s (training, validation, its own report): S, S + 1 000 003,
+# S + 2 000 006 (`jaxident.tuning.optimise`) with S = 0, 1.
+TUNE_STAGES = (
+    (
+        "--plant analytic --scenario all --physics wide --steps 60 --batch 12 --horizon 20 "
+        "--lr 0.1 --val-every 10 --val-trials 24 --seed 0 --force-ratio 1.15 --penalties batch"
+    ).split(),
+    (
+        "--plant analytic --scenario all --physics wide --steps 30 --batch 12 --horizon 30 "
+        "--lr 0.05 --val-every 10 --val-trials 24 --seed 1 --force-ratio 1.15 --time-power 2 "
+        "--w-pc 1 --penalties scenario"
+    ).split(),
+)
+
+
+def stage_seeds(stages=TUNE_STAGES) -> set[int]:
+    """Every seed the tuning stages draw trials from."""
+    from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
+
+    seeds = set()
+    for args in stages:
+        s = int(args[args.index("--seed") + 1])
+        seeds |= {s, s + VAL_SEED_OFFSET, s + TEST_SEED_OFFSET}
+    return seeds
+
+
+# The held-out evaluation: a seed that no tuning run with seed 0 draws from.
+HELDOUT = {
+    "seed": 5_000_011,
+    "trials": 200,
+    "physics": "wide",
+    "initial_errors": (0.15, 0.05, 0.5),
+    "report_at_s": 25.0,
+    "horizon_s": 30.0,
+    # Trials per device call: the three scenarios' 600 in one (the batch shape
+    # is part of what a float32 result depends on, `jaxident.study`).
+    "chunk": 600,
+}
+# The issue's bars at initial error 0.15 rad (means at 25 s) [rad]; besides
+# these, ‖p_c − p̂_c‖ below the paper gains' in every scenario, mean peak force
+# at most FORCE_RATIO_BAR × the paper gains', and every trial finite.
+BARS = {
+    "translational": {"theta_t": 0.020},
+    "rotational": {"theta_k": 0.015},
+    "simultaneous": {"theta_t": 0.025, "theta_k": 0.025},
+}
+FORCE_RATIO_BAR = 1.2
+# The physics field that a scenario's motion works against (its Coulomb friction).
+FRICTION = {
+    "translational": ("friction_t",),
+    "rotational": ("friction_r",),
+    "simultaneous": ("friction_t", "friction_r"),
+}
+
+
+def friction_bin(scenario: str, physics, ranges) -> np.ndarray | None:
+    """Per trial, True in the high-friction half: the mean over `FRICTION` of each
+    Coulomb friction's position in its range is above 0.5 (None if fixed)."""
+    pos = []
+    for f in FRICTION[scenario]:
+        lo, hi = getattr(ranges.physics, f)
+        if hi > lo:
+            pos.append((np.asarray(getattr(physics, f), np.float64) - lo) / (hi - lo))
+    return np.mean(pos, axis=0) > 0.5 if pos else None
+
+
+def _means(sc, trace, finite, idx, mask=None) -> dict:
+    keep = finite if mask is None else finite & mask
+    row = {q: float(np.asarray(getattr(trace, q))[keep, idx].mean()) for q in estimated(sc)}
+    row["force_peak"] = float(np.asarray(trace.force_peak)[keep].max(axis=1).mean())
+    row["n"] = int(keep.sum())
+    return row
+
+
+def heldout(
+    plant_name: str,
+    gains: dict[str, Gains],
+    initial_error: float,
+    settings: dict = HELDOUT,
+    scenarios=SCENARIOS,
+) -> tuple[dict, dict]:
+    """Every gain set on the same held-out trials of each scenario.
+
+    Returns:
+      ``(rows, series)``: rows[gains][scenario] = means at the report time (and
+      per friction bin, ``low``/``high``) with ``finite`` and ``trials``;
+      series[gains][scenario] = (time, {error: trials × samples}) for the figure.
+    """
+    plant, ranges = make_plant(plant_name, physics=settings["physics"])
+    runs = []
+    for name in scenarios:
+        sc = get_scenario(name)
+        trials, _ = checked_trials(
+            plant, ranges, sc, settings["seed"], settings["trials"], initial_error
+        )
+        runs.append((sc, trials))
+    rows, series = {}, {}
+    for gname, g in gains.items():
+        results, _ = runner.run_scenarios(
+            plant, g, runs, Horizon(settings["horizon_s"]), chunk=settings["chunk"]
+        )
+        rows[gname], series[gname] = {}, {}
+        for (sc, trials), (trace, finite) in zip(runs, results, strict=True):
+            finite = np.asarray(finite)
+            idx = report_index(trace, settings["report_at_s"])
+            row = _means(sc, trace, finite, idx)
+            row.update(finite=int(finite.sum()), trials=int(finite.size))
+            high = friction_bin(sc.name, jax.device_get(trials.physics), ranges)
+            if high is not None:
+                row["low_friction"] = _means(sc, trace, finite, idx, ~high)
+                row["high_friction"] = _means(sc, trace, finite, idx, high)
+            rows[gname][sc.name] = row
+            t = np.asarray(trace.time)[0]
+            series[gname][sc.name] = (t, {q: np.asarray(getattr(trace, q)) for q in estimated(sc)})
+    return rows, series
+
+
+def bars(rows: dict, reference: str = "paper", preset: str = "tuned") -> list[str]:
+    """The bars of `BARS` that ``rows[preset]`` misses, each with by how much ([] if none)."""
+    misses = []
+    for sc, want in BARS.items():
+        got, ref = rows[preset][sc], rows[reference][sc]
+        for q, bar in want.items():
+            if not got[q] <= bar:
+                misses.append(f"{sc} {q} {got[q]:.4f} > {bar} (×{got[q] / bar:.2f})")
+        if not got["pc_error"] < ref["pc_error"]:
+            misses.append(f"{sc} pc_error {got['pc_error']:.4f} ≥ paper {ref['pc_error']:.4f}")
+        ratio = got["force_peak"] / ref["force_peak"]
+        if not ratio <= FORCE_RATIO_BAR:
+            misses.append(f"{sc} peak force ×{ratio:.3f} of the paper's > {FORCE_RATIO_BAR}")
+        if got["finite"] != got["trials"]:
+            misses.append(f"{sc} {got['trials'] - got['finite']} non-finite trial(s)")
+    return misses
+
+
+def _cell(row: dict, sc: str) -> str:
+    return " · ".join(f"{q} {row[q]:.4f}" for q in ("theta_t", "theta_k") if q in row)
+
+
+def markdown(table: dict, settings: dict = HELDOUT) -> str:
+    """The held-out tables (per plant and initial error), as in docs/TUNING.md."""
+    out = []
+    at = f"{settings['report_at_s']:g} s"
+    for plant, by_error in table.items():
+        for err, rows in by_error.items():
+            n = settings["trials"]
+            out += [
+                f"**{plant}, initial error {err} rad** ({n} trials per scenario, seed "
+                f"{settings['seed']}, `--physics {settings['physics']}`; means at {at}):",
+                "",
+                "| scenario | gains | θ | ‖p_c − p̂_c‖ [m] | peak ‖f‖ [N] | finite | "
+                "low friction: θ | high friction: θ |",
+                "|---|---|---|---|---|---|---|---|",
+            ]
+            for sc in rows["paper"]:
+                for g in rows:
+                    r = rows[g][sc]
+                    lo = _cell(r["low_friction"], sc) if "low_friction" in r else "—"
+                    hi = _cell(r["high_friction"], sc) if "high_friction" in r else "—"
+                    out.append(
+                        f"| {sc} | {g} | {_cell(r, sc)} | {r['pc_error']:.4f} | "
+                        f"{r['force_peak']:.2f} | {r['finite']}/{r['trials']} | {lo} | {hi} |"
+                    )
+            out.append("")
+    return "\n".join(out)
+
+
+def plot(path: Path, series: dict) -> None:
+    """θ against time per scenario: mean and 5–95 % band, paper against preset gains."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scs = list(next(iter(series.values())))
+    fig, axes = plt.subplots(1, len(scs), figsize=(4.2 * len(scs), 3.2), squeeze=False)
+    for ax, sc in zip(axes[0], scs, strict=True):
+        for color, (gname, by_sc) in zip(("C0", "C3"), series.items(), strict=False):
+            t, errs = by_sc[sc]
+            for q, y in errs.items():
+                if q == "pc_error":
+                    continue
+                ls = "-" if q == "theta_t" else "--"
+                lo, hi = np.nanpercentile(y, [5, 95], axis=0)
+                ax.fill_between(t, lo, hi, color=color, alpha=0.18, lw=0)
+                ax.plot(t, np.nanmean(y, 0), color=color, ls=ls, lw=1.3, label=f"{gname} {q}")
+        ax.set(title=sc, xlabel="t [s]", ylabel="θ [rad]", yscale="log")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def evaluate(plants, gains: dict[str, Gains], out: Path, settings: dict = HELDOUT) -> dict:
+    """`heldout` on each plant at each initial error; writes heldout.{json,md,png}."""
+    out.mkdir(parents=True, exist_ok=True)
+    table, t0 = {}, time.perf_counter()
+    for plant in plants:
+        table[plant] = {}
+        for k, err in enumerate(settings["initial_errors"]):
+            rows, series = heldout(plant, gains, err, settings)
+            table[plant][f"{err:g}"] = rows
+            print(f"{plant} initial error {err:g}: {json.dumps(rows)}", flush=True)
+            if k == 0:
+                plot(out / f"heldout_{plant}.png", series)
+    result = {
+        "settings": {**settings, "initial_errors": list(settings["initial_errors"])},
+        "table": table,
+        "wall_s": time.perf_counter() - t0,
+    }
+    (out / "heldout.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    (out / "heldout.md").write_text(markdown(table, settings))
+    return result
+
+
+def _versions() -> dict:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "optax"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = None
+    return out
+
+
+def make(out: Path, plants) -> dict:
+    """Tune in `TUNE_STAGES`, evaluate on `HELDOUT` and write ``out/preset.json``.
+
+    Stage ``i`` runs in ``out/tune<i>`` and resumes there if it was killed
+    (rerun the same command); a stage whose ``tuned.json`` exists is done."""
+    commands, walls, start = [], [], []
+    for i, args in enumerate(TUNE_STAGES, 1):
+        stage = out / f"tune{i}"
+        resume = ["--resume"] if (stage / "checkpoint.npz").exists() else []
+        t0 = time.perf_counter()
+        cmd = [sys.executable, "-m", "jaxident.cli", "tune", *args, *start, "--out", str(stage)]
+        if (stage / "tuned.json").exists():  # the stage finished (an earlier call timed it)
+            print(f"stage {i}: done ({stage / 'tuned.json'})")
+            walls.append(None)
+        elif subprocess.run([*cmd, *resume]).returncode != 0:
+            raise SystemExit(f"tuning stage {i} failed: {shlex.join(cmd)}")
+        else:
+            walls.append(time.perf_counter() - t0)
+        rel = [*start[:1], f"<stage {i - 1}>/tuned.json"] if start else []
+        commands.append("jaxident tune " + shlex.join(args) + (" " + " ".join(rel) if rel else ""))
+        start = ["--start-gains", str(stage / "tuned.json")]
+    tuned = gains_io.load_gains(out / f"tune{len(TUNE_STAGES)}" / "tuned.json")
+    gains = {"paper": paper_gains(), "tuned": tuned}
+    result = evaluate(plants, gains, out / "heldout")
+    preset = {
+        "schema": PRESET_SCHEMA,
+        "name": "tuned",
+        "description": "one gain set for the three experiments, tuned by gradient on the "
+        "analytic plant over randomized physics (docs/TUNING.md)",
+        "gains": gains_json(tuned),
+        "made_by": {
+            "command": "python -m jaxident.studies.preset make --out DIR",
+            "tune": commands,
+            "date": datetime.date.today().isoformat(),
+            "versions": _versions(),
+            "device": jax.devices()[0].device_kind,
+            "tune_wall_s": walls,
+        },
+        "heldout": result,
+    }
+    (out / "preset.json").write_text(json.dumps(preset, indent=2, allow_nan=False))
+    print(f"wrote {out / 'preset.json'}; ship it as jaxident/presets/tuned.json")
+    for plant, by_err in result["table"].items():
+        misses = bars(by_err[f"{HELDOUT['initial_errors'][0]:g}"])
+        print(f"{plant}: " + ("every bar met" if not misses else "missed: " + "; ".join(misses)))
+    return preset
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    h = sub.add_parser("heldout", help="the held-out table of paper gains against a preset")
+    h.add_argument("--gains", default="tuned", help="the preset or tuned.json to compare")
+    h.add_argument(
+        "--initial-errors",
+        default=",".join(f"{e:g}" for e in HELDOUT["initial_errors"]),
+        help="comma-separated initial errors [rad] (default: all of HELDOUT, the bar's first)",
+    )
+    m = sub.add_parser("make", help="retune, evaluate and write DIR/preset.json")
+    for s in (h, m):
+        s.add_argument("--plants", default="analytic", help="comma-separated: analytic,mjx")
+        s.add_argument("--out", type=Path, required=True)
+    args = p.parse_args(argv)
+    from jaxident.jaxconfig import enable_compilation_cache
+
+    enable_compilation_cache()
+    plants = args.plants.split(",")
+    if args.cmd == "make":
+        make(args.out, plants)
+        return 0
+    if args.gains in ("paper", "tuned"):
+        other = load_preset(args.gains)[0]
+    else:
+        other = gains_io.load_gains(args.gains)
+    errors = tuple(float(e) for e in args.initial_errors.split(","))
+    settings = {**HELDOUT, "initial_errors": errors}
+    result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings)
+    for plant, by_err in result["table"].items():
+        misses = bars(by_err[f"{errors[0]:g}"])
+        print(
+            f"{plant} at initial error {errors[0]:g} rad: "
+            + ("every bar met" if not misses else "missed: " + "; ".join(misses))
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,142 @@
+"""The shipped gain preset (``--gains tuned``): found by name, checked on load, and its
+held-out table reproduced from the file (jaxident/studies/preset.py, docs/TUNING.md)."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from jaxident import cli, gains_io, presets
+from jaxident.cli import options
+from jaxident.studies import preset as study
+from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
+from jaxident.types import paper_gains
+
+# A held-out mean recomputed on another CPU agrees with the file to float32
+# rounding carried through 30 000 steps; measured here: bit for bit.
+_CROSS_MACHINE_RTOL = 1e-3
+# Bars of `study.BARS` the shipped preset misses on the analytic plant, by the
+# start of `study.bars`' message (the issue stays open; docs/TUNING.md says by
+# how much and what bounds it). The test fails on any other miss, and once
+# one of these is met.
+KNOWN_MISSES: tuple[str, ...] = ()
+
+
+def _data() -> dict:
+    return json.loads(presets.path("tuned").read_text())
+
+
+def _same(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(a, b, strict=True))
+
+
+def test_gains_names_resolve_to_presets():
+    tuned, data = gains_io.load_preset("tuned")
+    assert _same(options.gains_file("tuned"), tuned)
+    assert _same(options.gains_file("paper"), paper_gains())
+    assert _same(options.gains_file(None), paper_gains())
+    assert not _same(tuned, paper_gains())
+    assert data["name"] == "tuned"
+
+
+def test_a_file_called_like_a_preset_is_read_as_a_file(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tuned").write_text(json.dumps({"gamma_t": 7.0}))
+    assert float(options.gains_file("./tuned").gamma_t) == 7.0
+    assert not _same(options.gains_file("tuned"), options.gains_file("./tuned"))
+
+
+def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
+    data = gains_io.check_preset(_data())
+    made = data["made_by"]
+    for key in ("command", "tune", "date", "versions", "device"):
+        assert made[key], key
+    assert len(made["tune"]) == len(study.TUNE_STAGES)
+    for command, args in zip(made["tune"], study.TUNE_STAGES, strict=True):
+        assert command.startswith("jaxident tune " + " ".join(args))
+    settings = data["heldout"]["settings"]
+    assert settings["seed"] not in study.stage_seeds()
+    assert study.stage_seeds() >= {0, VAL_SEED_OFFSET, TEST_SEED_OFFSET}
+    assert settings == {**study.HELDOUT, "initial_errors": list(study.HELDOUT["initial_errors"])}
+    assert settings["trials"] >= 200 and settings["physics"] == "wide"
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.update(schema="jaxident.gains-preset/0"), "is not 'jaxident.gains-preset/1'"),
+        (lambda d: d.pop("schema"), "is not 'jaxident.gains-preset/1'"),
+        (lambda d: d.pop("heldout"), "missing heldout"),
+        (lambda d: d.update(gains=[1, 2]), "'gains' must be a JSON object"),
+        (lambda d: d["gains"].update(gamma_x=1.0), "unknown gains ['gamma_x']"),
+    ],
+)
+def test_a_preset_of_the_wrong_schema_names_the_fix(change, message):
+    data = copy.deepcopy(_data())
+    change(data)
+    with pytest.raises(ValueError) as e:
+        if "schema" in data:
+            gains_io.gains_from_file_data(data)
+        else:
+            gains_io.check_preset(data)
+    assert message in str(e.value)
+    assert gains_io.REMAKE in str(e.value)
+
+
+def test_the_cli_refuses_a_preset_file_of_another_schema(tmp_path, capsys):
+    data = _data()
+    data["schema"] = "jaxident.gains-preset/9"
+    bad = tmp_path / "preset.json"
+    bad.write_text(json.dumps(data))
+    args = ["reproduce", "--gains", str(bad), "--trials", "1", "--out", str(tmp_path / "o")]
+    assert cli.main(args) == 2
+    err = capsys.readouterr().err
+    assert "jaxident.gains-preset/9" in err and gains_io.REMAKE in err
+
+
+def test_unknown_preset_lists_the_valid_names():
+    with pytest.raises(ValueError, match="choose one of paper, tuned"):
+        gains_io.load_preset("tunde")
+    with pytest.raises(ValueError, match="no preset file called 'paper'"):
+        presets.path("paper")
+
+
+def test_friction_bins_split_each_range_at_its_middle():
+    from jaxident.physics import get_physics
+    from jaxident.trials import TrialRanges
+
+    ranges = get_physics("wide").apply(TrialRanges())
+    lo, hi = ranges.physics.friction_t
+    phys = type("P", (), {"friction_t": np.array([lo, 0.49 * hi, 0.51 * hi, hi])})
+    np.testing.assert_array_equal(
+        study.friction_bin("translational", phys, ranges), [False, False, True, True]
+    )
+    assert study.friction_bin("translational", phys, TrialRanges()) is None
+
+
+@pytest.mark.slow  # 2 × 600 analytic trials × 30 s (~4 min on 2 CPU cores)
+def test_the_preset_reproduces_its_heldout_table_and_meets_the_bars():
+    data = _data()
+    settings = {**data["heldout"]["settings"]}
+    err = settings["initial_errors"][0]
+    want = data["heldout"]["table"]["analytic"][f"{err:g}"]
+    gains = {"paper": paper_gains(), "tuned": gains_io.load_preset("tuned")[0]}
+    got, _ = study.heldout("analytic", gains, err, settings)
+    for g, by_sc in want.items():
+        for sc, row in by_sc.items():
+            for q in ("theta_t", "theta_k", "pc_error", "force_peak"):
+                if q in row:
+                    np.testing.assert_allclose(
+                        got[g][sc][q], row[q], rtol=_CROSS_MACHINE_RTOL, err_msg=f"{g} {sc} {q}"
+                    )
+            assert got[g][sc]["finite"] == row["finite"]
+    misses = study.bars(got)
+    unexpected = [m for m in misses if not m.startswith(KNOWN_MISSES)]
+    assert not unexpected, unexpected
+    now_met = [k for k in KNOWN_MISSES if not any(m.startswith(k) for m in misses)]
+    assert not now_met, f"now met, remove from KNOWN_MISSES: {now_met}"
+    if misses:
+        pytest.xfail(f"bars still missed (issue open, docs/TUNING.md): {misses}")
