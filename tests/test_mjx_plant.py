@@ -183,6 +183,7 @@ def _world_raw(plant, d):
     return np.stack(rows)
 
 
+@pytest.mark.slow  # moved out of the quick suite (the MJX step's cold compile)
 def test_static_load(plant, states, step, measure):
     """Holding still: the sensors carry hands and object; compensated, the moving links."""
     s = _settle(step, _take(states, 1))
@@ -203,6 +204,7 @@ def test_static_load(plant, states, step, measure):
     assert np.abs(f - [0.0, 0.0, moving * g]).max() < _STATIC_FORCE_TOL, f
 
 
+@pytest.mark.slow  # moved out of the quick suite (the MJX step's cold compile)
 def test_push_into_constraint_gives_force_along_push(plant, states, step, measure):
     s = _settle(step, _take(states, 2), 100)
     before = measure(s)

@@ -224,9 +224,6 @@ def markdown(table: dict, settings: dict = HELDOUT) -> str:
 
 def plot(path: Path, series: dict) -> None:
     """θ against time per scenario: mean and 5–95 % band, paper against preset gains."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     scs = list(next(iter(series.values())))
