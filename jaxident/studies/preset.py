@@ -190,6 +190,14 @@ def bars(rows: dict, reference: str = "paper", preset: str = "tuned") -> list[st
     return misses
 
 
+def print_bars(result: dict, initial_error: float) -> None:
+    """Say per plant of an `evaluate` result whether the preset meets `BARS`."""
+    for plant, by_err in result["table"].items():
+        misses = bars(by_err[f"{initial_error:g}"])
+        verdict = "every bar met" if not misses else "missed: " + "; ".join(misses)
+        print(f"{plant} at initial error {initial_error:g} rad: {verdict}")
+
+
 def _cell(row: dict, sc: str) -> str:
     return " · ".join(f"{q} {row[q]:.4f}" for q in ("theta_t", "theta_k") if q in row)
 
@@ -321,9 +329,7 @@ def make(out: Path, plants) -> dict:
     }
     (out / "preset.json").write_text(json.dumps(preset, indent=2, allow_nan=False))
     print(f"wrote {out / 'preset.json'}; ship it as jaxident/presets/tuned.json")
-    for plant, by_err in result["table"].items():
-        misses = bars(by_err[f"{HELDOUT['initial_errors'][0]:g}"])
-        print(f"{plant}: " + ("every bar met" if not misses else "missed: " + "; ".join(misses)))
+    print_bars(result, HELDOUT["initial_errors"][0])
     return preset
 
 
@@ -356,12 +362,7 @@ def main(argv=None) -> int:
     errors = tuple(float(e) for e in args.initial_errors.split(","))
     settings = {**HELDOUT, "initial_errors": errors}
     result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings)
-    for plant, by_err in result["table"].items():
-        misses = bars(by_err[f"{errors[0]:g}"])
-        print(
-            f"{plant} at initial error {errors[0]:g} rad: "
-            + ("every bar met" if not misses else "missed: " + "; ".join(misses))
-        )
+    print_bars(result, errors[0])
     return 0
 
 
