@@ -36,7 +36,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxident import gains_io, runner
+from jaxident import gains_io, presets, runner
 from jaxident.gains_io import PRESET_SCHEMA, gains_json, load_preset
 from jaxident.plants.factory import make_plant
 from jaxident.report import report_index
@@ -355,7 +355,7 @@ def main(argv=None) -> int:
     if args.cmd == "make":
         make(args.out, plants)
         return 0
-    if args.gains in ("paper", "tuned"):
+    if args.gains in presets.NAMES:
         other = load_preset(args.gains)[0]
     else:
         other = gains_io.load_gains(args.gains)
