@@ -50,6 +50,12 @@ def predict(p_hat: Array, P: Array, A: Array, b: Array, R: Array, dt) -> tuple[A
     return p_hat + dt * (mm(A, p_hat) + b), mm(mm(Phi, P), Phi.T) + dt * R
 
 
+def gain(P_pred: Array, C: Array, Qd: Array) -> Array:
+    """The discrete Kalman gain P Cᵀ (C P Cᵀ + Qd)⁻¹ of one update (S and P symmetric)."""
+    CP = mm(C, P_pred)
+    return smallmat.spd_solve(mm(CP, C.T) + Qd, CP).T
+
+
 def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     """Correct with y = C p over dt: the innovation term K (y − C p̂) of eq. (13).
 
@@ -57,9 +63,7 @@ def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     Kalman gain with observation covariance Q/dt; the Joseph form keeps P SPD.
     """
     Qd = Q_blk / dt
-    CP = mm(C, P_pred)
-    S = mm(CP, C.T) + Qd
-    K = smallmat.spd_solve(S, CP).T  # P Cᵀ S⁻¹ (S and P symmetric)
+    K = gain(P_pred, C, Qd)
     p_new = p_pred + mm(K, y - mm(C, p_pred))
     IKC = jnp.eye(3, dtype=P_pred.dtype) - mm(K, C)
     P_new = mm(mm(IKC, P_pred), IKC.T) + mm(mm(K, Qd), K.T)
@@ -81,3 +85,26 @@ def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt) -> tuple[Array, Array]:
     y, C = observation_model(f, tau, p_s)
     Q_blk = block_diag(*([Q] * f.shape[0]))
     return update(p_pred, P_pred, y, C, Q_blk, dt)
+
+
+def error_covariance_step(Sigma, A, K, C, Q_true, R_true, dt) -> Array:
+    """One period of the covariance of p_c − p̂_c for the filter as run (its own gain K).
+
+    P of (13) is the error covariance only if Q and R are the true noise
+    intensities; the paper's Q = 250 I is many orders above a real sensor's,
+    which makes P a gain schedule, not an uncertainty. For any gain the error
+    e = p_c − p̂_c obeys, per period, e ← (I − K C)(Φ e + w) − K v with
+    Φ = I + dt A, w ~ N(0, dt R_true), v ~ N(0, Q_true / dt), so its covariance
+    propagates by this Lyapunov step (docs/STUDIES.md §4).
+
+    Args:
+      Sigma: (3, 3) covariance of the error before the period.
+      A: (3, 3) process matrix of (4); K: (3, m) the gain the filter applied;
+      C: (m, 3) its observation matrix; Q_true: (m, m) and R_true: (3, 3) the
+        true observation and process noise intensities; dt: control period.
+    """
+    Phi = jnp.eye(3, dtype=Sigma.dtype) + dt * A
+    IKC = jnp.eye(3, dtype=Sigma.dtype) - mm(K, C)
+    S = mm(mm(Phi, Sigma), Phi.T) + dt * R_true
+    out = mm(mm(IKC, S), IKC.T) + mm(mm(K, Q_true / dt), K.T)
+    return 0.5 * (out + out.T)

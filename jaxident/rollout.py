@@ -177,6 +177,12 @@ def _rollout(plant, gains, trial, scenario, horizon, checkpoint, truncate_every)
     return trace
 
 
+def joint_location_error(plant: Any, plant_state, p_hat: Array) -> Array:
+    """p_c − p̂_c in the world frame, for evaluations that need the vector, not
+    only the norm `Trace.pc_error` (e.g. the coverage of an uncertainty region)."""
+    return plant.truth(plant_state).p_c - p_hat
+
+
 def all_finite(trace: Trace) -> Array:
     """True where every recorded value of a trial is finite (leading axes kept)."""
     leaves = jax.tree_util.tree_leaves(trace)
