@@ -80,11 +80,19 @@ def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt) -> tuple[Array, Array]:
       Q: (3, 3) observation covariance per sensor; R: (3, 3) process covariance.
       dt: control period.
     """
+    _, p_pred, P_pred, y, C, Q_blk = filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt)
+    return update(p_pred, P_pred, y, C, Q_blk, dt)
+
+
+def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt):
+    """What `filter_step` updates with: A, the prediction (p̂, P), y, C and blockdiag(Q, …).
+
+    For evaluations that need the filter's gain (`gain(P_pred, C, Q_blk / dt)`).
+    """
     A, B, c = process_model(p1, v1)
     p_pred, P_pred = predict(p_hat, P, A, B @ v1[:3] + c, R, dt)
     y, C = observation_model(f, tau, p_s)
-    Q_blk = block_diag(*([Q] * f.shape[0]))
-    return update(p_pred, P_pred, y, C, Q_blk, dt)
+    return A, p_pred, P_pred, y, C, block_diag(*([Q] * f.shape[0]))
 
 
 def error_covariance_step(Sigma, A, K, C, Q_true, R_true, dt) -> Array:

@@ -76,24 +76,24 @@ def trial_nees(plant, gains, scenario, horizon_s: float, sigma0: float):
         def control(c, _):
             ps, cs, Sigma, nis, n = c
             m = plant.measure(ps)
-            # The gain the filter applies this period (as kalman.filter_step computes it).
+            # The gain the filter applies this period (kalman.filter_step's terms).
             p_s = controller.sensor_positions(m)
-            A, B, b = kalman.process_model(m.p1, m.v1)
-            p_pred, P_pred = kalman.predict(cs.p_hat, cs.P, A, B @ m.v1[:3] + b, gains.R, dt)
-            y, C = kalman.observation_model(m.f, m.tau, p_s)
-            S = m.f.shape[0]
-            Qd = jax.scipy.linalg.block_diag(*([gains.Q] * S)) / dt
+            A, p_pred, P_pred, y, C, Q_blk = kalman.filter_terms(
+                cs.p_hat, cs.P, m.p1, m.v1, m.f, m.tau, p_s, gains.Q, gains.R, dt
+            )
+            Qd = Q_blk / dt
             K = kalman.gain(P_pred, C, Qd)
             nu = y - C @ p_pred
             nis = nis + nu @ jnp.linalg.solve(C @ P_pred @ C.T + Qd, nu)
+            n_s = m.f.shape[0]
             q_true = jax.scipy.linalg.block_diag(
-                *[observation_noise(cs.p_hat - p_s[i], sig_f, sig_tau) for i in range(S)]
+                *[observation_noise(cs.p_hat - p_s[i], sig_f, sig_tau) for i in range(n_s)]
             )
             Sigma = kalman.error_covariance_step(
                 Sigma, A, K, C, q_true * dt, jnp.zeros((3, 3), z.dtype), dt
             )
             cs, qdot = controller.step(gains, cs, m, scenario, dt)
-            return (plant.step(ps, qdot), cs, Sigma, nis, n + S * 3), None
+            return (plant.step(ps, qdot), cs, Sigma, nis, n + n_s * 3), None
 
         def record(c, _):
             c, _ = jax.lax.scan(control, c, None, length=RECORD_EVERY)
