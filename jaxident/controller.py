@@ -89,7 +89,8 @@ def step(
     both = both_dof(scenario)
     if isinstance(both, bool):  # static flags: the paper's runs reuse v_d's sinusoid as is
         ratio = scenario.w_freq_ratio if both else 1.0
-        w_phase = phase if ratio == 1.0 else jnp.sin(omega * ratio * state.time)
+        same = isinstance(ratio, (int, float)) and ratio == 1.0  # (a tuned ratio is traced)
+        w_phase = phase if same else jnp.sin(omega * ratio * state.time)
     else:
         ratio = jnp.where(both, scenario.w_freq_ratio, 1.0)
         w_phase = jnp.sin(omega * ratio * state.time)

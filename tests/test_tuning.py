@@ -72,7 +72,7 @@ def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
     errors = {}
     for case, alpha in (("error", 0.5), ("penalties", 0.4)):
         fixed = paper_gains(jnp.float64)._replace(alpha=jnp.asarray(alpha))
-        u0 = tuning.to_unconstrained(fixed, free)
+        u0 = tuning.to_unconstrained(fixed, free, scenario)
         limits = tuning.Limits(inf, inf)
         if case == "penalties":
             _, aux = ev(u0, fixed, trials, limits)
@@ -197,7 +197,7 @@ def test_truncation_at_horizon_is_full_gradient():
     with jax.enable_x64(True):
         fixed = paper_gains(jnp.float64)
         trials = _trials64(ranges)
-        u0 = tuning.to_unconstrained(fixed, free)
+        u0 = tuning.to_unconstrained(fixed, free, SCENARIO)
         lim = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
         out = {}
         for k in (None, N_REC, 1):
@@ -233,14 +233,14 @@ def test_parameterisation_round_trip_and_validity():
             alpha=rng.uniform(0.01, 0.99),
         )
         gi = g._replace(**{k: jnp.asarray(v, jnp.float32) for k, v in vals.items()})
-        back = tuning.from_unconstrained(tuning.to_unconstrained(gi, tuning.TUNABLE), g)
+        back = tuning.from_unconstrained(tuning.to_unconstrained(gi, tuning.GAINS), g)
         for k, v in vals.items():
             np.testing.assert_allclose(getattr(back, k), v, rtol=2e-4, atol=1e-6, err_msg=k)
     # Any unconstrained values give valid gains.
     for scale in (0.1, 1.0):
         u = {
             k: jnp.asarray(rng.normal(size=np.shape(v)) * scale, jnp.float32)
-            for k, v in tuning.to_unconstrained(g, tuning.TUNABLE).items()
+            for k, v in tuning.to_unconstrained(g, tuning.GAINS).items()
         }
         v = tuning.from_unconstrained(u, g)
         for k in tuning.POSITIVE:
@@ -260,6 +260,50 @@ def test_unknown_free_name_lists_valid_names():
         tuning.parse_free("gamma_t,stiffness")
     assert tuning.parse_free("Q, gamma_t") == ("gamma_t", "Q")
     assert tuning.parse_free(None) == tuning.DEFAULT_FREE
+
+
+def test_reference_motion_is_a_free_parameter_of_one_scenario():
+    """v_amp, w_amp, freq_hz, w_freq_ratio: log coordinates from the scenario, back
+    into a scenario (not into the gains), refused for --scenario all."""
+    assert tuning.parse_free("freq_hz,gamma_t,v_amp") == ("gamma_t", "v_amp", "freq_hz")
+    g = paper_gains()
+    sc = SCENARIO
+    u = tuning.to_unconstrained(g, ("gamma_t",) + tuning.REFERENCE, sc)
+    for name in tuning.REFERENCE:
+        np.testing.assert_allclose(np.exp(u[name]), getattr(sc, name), rtol=1e-6, err_msg=name)
+    assert tuning.from_unconstrained(u, g) == g._replace(gamma_t=jnp.exp(u["gamma_t"]))
+    u2 = dict(u, v_amp=jnp.log(jnp.float32(0.03)), freq_hz=jnp.log(jnp.float32(0.25)))
+    moved = tuning.reference_values(u2, sc)
+    assert moved["v_amp"] == pytest.approx(0.03) and moved["freq_hz"] == pytest.approx(0.25)
+    assert moved["w_amp"] == pytest.approx(sc.w_amp)
+    assert tuning.reference_from_unconstrained({"gamma_t": u["gamma_t"]}, sc) is sc
+    with pytest.raises(ValueError, match="needs one scenario"):
+        tuning.to_unconstrained(g, ("v_amp",), None)
+    with pytest.raises(ValueError, match="--free v_amp: reference-motion parameters need one"):
+        _cfg(scenario="all", batch=3, val_trials=3, free=("v_amp",)).check()
+
+
+def test_tuned_reference_motion_runs_as_the_static_one():
+    """The loss with the motion as a traced free parameter equals the loss of the
+    scenario with those values written in (forward only, 0.2 s)."""
+    plant, ranges = analytic()
+    g = paper_gains()
+    trials = tuning.trials_for(_cfg(), ranges, 3, BATCH)
+    lim = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+    moved = dataclasses.replace(SCENARIO, v_amp=0.02, w_amp=0.08, freq_hz=0.3, w_freq_ratio=1.5)
+    free = tuning.REFERENCE
+    u = tuning.to_unconstrained(g, free, moved)
+    traced = tuning.make_eval(tuning.Problem(plant, SCENARIO, HORIZON, free))(u, g, trials, lim)
+    static = tuning.make_eval(tuning.Problem(plant, moved, HORIZON, ()))({}, g, trials, lim)
+    base = tuning.make_eval(tuning.Problem(plant, SCENARIO, HORIZON, ()))({}, g, trials, lim)
+    np.testing.assert_allclose(float(traced[0]), float(static[0]), rtol=REFERENCE_RTOL)
+    # Not void: the moved motion changes this loss by ~3e-4 relative in 0.2 s.
+    assert abs(float(base[0]) - float(static[0])) > 10 * REFERENCE_RTOL * float(static[0])
+
+
+# float32: exp(log(x)) and sin(ω·r·t) with r traced against the same as Python
+# floats (measured: equal).
+REFERENCE_RTOL = 1e-6
 
 
 def _cfg(**kw):

@@ -12,7 +12,7 @@ from jaxident.rollout import CHECKPOINTS, Horizon
 from jaxident.tuning import checkpoint
 from jaxident.tuning.loss import LossConfig
 from jaxident.tuning.optimise import TuneConfig, tune
-from jaxident.tuning.params import DEFAULT_FREE, TUNABLE, parse_free
+from jaxident.tuning.params import DEFAULT_FREE, REFERENCE, TUNABLE, parse_free
 from jaxident.tuning.report import gains_json, write_report
 
 
@@ -45,7 +45,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--free",
         default=",".join(DEFAULT_FREE),
-        help=f"comma-separated free gains out of {','.join(TUNABLE)} (default: %(default)s)",
+        help=f"comma-separated free parameters out of {','.join(TUNABLE)}: gains, and the "
+        f"reference motion {','.join(REFERENCE)} (one --scenario; docs/STUDIES.md §5) "
+        "(default: %(default)s)",
     )
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--out", type=Path, default=Path("tuned"))

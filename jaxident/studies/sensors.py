@@ -1,9 +1,11 @@
 """One wrist force/torque sensor against two (docs/STUDIES.md §2; the paper's future work).
 
     python -m jaxident.studies.sensors --plant analytic --trials 200 --out results/sensors
+    python -m jaxident.studies.sensors --gains tuned --out results/sensors_tuned
 
 Runs the three experiments with ``--sensors 1`` (the surface wrist, as in the
-paper) and ``2`` (both wrists) on the same trials, paper gains, and writes
+paper) and ``2`` (both wrists) on the same trials, with the paper's gains or
+a shipped preset (``--gains``; the same gains for both sensor counts), and writes
 ``sensors.json``: per scenario and sensor count the mean θ_t, θ_k and
 ‖p_c − p̂_c‖ at 5, 10 and 25 s, the median convergence time of each error
 (the first time after which it stays below `CONVERGED`), and the smallest
@@ -22,12 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from jaxident import runner
+from jaxident.gains_io import load_preset
 from jaxident.plants.factory import make_plant
+from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
 from jaxident.trials import checked_trials
-from jaxident.types import paper_gains
 
 SCENARIOS = ("translational", "rotational", "simultaneous")
 TIMES_S = (5.0, 10.0, 25.0)
@@ -96,11 +99,19 @@ def main(argv=None) -> int:
     p.add_argument("--trials", type=int, default=200)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--horizon", type=float, default=30.0)
+    p.add_argument("--gains", default="paper", choices=PRESETS, help="a shipped gain preset")
     p.add_argument("--out", type=Path, default=Path("results/sensors"))
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     horizon = Horizon(args.horizon, 10.0)
-    result = {"plant": args.plant, "trials": args.trials, "seed": args.seed, "scenarios": {}}
+    gains, _ = load_preset(args.gains)
+    result = {
+        "plant": args.plant,
+        "trials": args.trials,
+        "seed": args.seed,
+        "gains": args.gains,
+        "scenarios": {},
+    }
     t_all = time.perf_counter()
     for n_sensors in (1, 2):
         plant, ranges = make_plant(args.plant, None, n_sensors)
@@ -108,7 +119,7 @@ def main(argv=None) -> int:
         for name in SCENARIOS:
             sc = get_scenario(name)
             runs.append((sc, checked_trials(plant, ranges, sc, args.seed, args.trials)[0]))
-        results, wall = runner.run_scenarios(plant, paper_gains(), runs, horizon)
+        results, wall = runner.run_scenarios(plant, gains, runs, horizon)
         for (sc, _), (trace, finite) in zip(runs, results, strict=True):
             row = summarise(trace, finite, sc)
             row["wall_s"] = wall

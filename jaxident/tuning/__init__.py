@@ -1,6 +1,7 @@
 """Gradient-based gain tuning (docs/TUNING.md), one job per module.
 
-- `params`: the free gains in unconstrained coordinates (log, Cholesky, logit).
+- `params`: the free gains and reference motion in unconstrained coordinates (log,
+  Cholesky, logit).
 - `loss`: the time-weighted identification loss with peak penalties, its gradient.
 - `optimise`: `TuneConfig`, Adam with clipping and non-finite steps skipped, `tune`.
 - `checkpoint`: the run directory (config.json, checkpoint.npz), resume.
@@ -45,10 +46,15 @@ from jaxident.tuning.optimise import (
 from jaxident.tuning.params import (
     COVARIANCES,
     DEFAULT_FREE,
+    GAINS,
     POSITIVE,
+    REFERENCE,
     TUNABLE,
     from_unconstrained,
     parse_free,
+    reference_from_unconstrained,
+    reference_names,
+    reference_values,
     spd_to_unconstrained,
     to_unconstrained,
     unconstrained_to_spd,
@@ -76,6 +82,8 @@ __all__ = [
     "Problem",
     "TEST_SEED_OFFSET",
     "TUNABLE",
+    "GAINS",
+    "REFERENCE",
     "TuneConfig",
     "TuneResult",
     "VAL_SEED_OFFSET",
@@ -83,6 +91,9 @@ __all__ = [
     "check_resume_config",
     "evaluate",
     "from_unconstrained",
+    "reference_from_unconstrained",
+    "reference_names",
+    "reference_values",
     "gains_from_json",
     "gains_json",
     "loss_fn",

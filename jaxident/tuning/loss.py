@@ -16,7 +16,7 @@ import jax.numpy as jnp
 
 from jaxident.rollout import Horizon, rollout
 from jaxident.scenarios import Scenario, ScenarioData
-from jaxident.tuning.params import from_unconstrained
+from jaxident.tuning.params import from_unconstrained, reference_from_unconstrained
 from jaxident.types import Gains, Trace, TrialParams
 
 Array = jax.Array
@@ -154,11 +154,16 @@ class Problem:
     checkpoint: str = "period"
 
 
-def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
+def traces(
+    problem: Problem, gains: Gains, trials: TrialParams, scenario: Scenarios | None = None
+) -> Trace:
     """Batched rollout (leading trial axis), with the problem's truncation.
 
-    A mixed problem runs its scenarios as per-trial data in one batch.
+    ``scenario`` (default: the problem's) may carry traced reference-motion
+    fields (`tuning.params.reference_from_unconstrained`). A mixed problem
+    runs its scenarios as per-trial data in one batch.
     """
+    scenario = problem.scenario if scenario is None else scenario
     fn = lambda tr, sc: rollout(
         problem.plant,
         gains,
@@ -168,18 +173,20 @@ def traces(problem: Problem, gains: Gains, trials: TrialParams) -> Trace:
         checkpoint=problem.checkpoint,
         truncate_every=problem.truncate_every,
     )
-    if isinstance(problem.scenario, tuple):
+    if isinstance(scenario, tuple):
         n = jax.tree_util.tree_leaves(trials)[0].shape[0]
-        return jax.vmap(fn)(trials, mixed_data(problem.scenario, n))
-    return jax.vmap(lambda tr: fn(tr, problem.scenario))(trials)
+        return jax.vmap(fn)(trials, mixed_data(scenario, n))
+    return jax.vmap(lambda tr: fn(tr, scenario))(trials)
 
 
 def loss_fn(
     u: dict[str, Array], fixed: Gains, trials: TrialParams, limits: Limits, problem: Problem
 ) -> tuple[Array, dict[str, Array]]:
-    """Loss of the gains ``from_unconstrained(u, fixed)`` on a batch of trials."""
+    """Loss of the gains ``from_unconstrained(u, fixed)`` on a batch of trials, with the
+    problem's reference motion or ``u``'s entries of it."""
     gains = from_unconstrained(u, fixed)
-    return batch_loss(traces(problem, gains, trials), problem.scenario, problem.loss, limits)
+    scenario = reference_from_unconstrained(u, problem.scenario)
+    return batch_loss(traces(problem, gains, trials, scenario), scenario, problem.loss, limits)
 
 
 def trial_loss(u: dict[str, Array], fixed: Gains, trial: TrialParams, problem: Problem) -> Array:
@@ -187,16 +194,17 @@ def trial_loss(u: dict[str, Array], fixed: Gains, trial: TrialParams, problem: P
     if isinstance(problem.scenario, tuple):
         raise ValueError("trial_loss needs a single-scenario problem, not --scenario all")
     gains = from_unconstrained(u, fixed)
+    scenario = reference_from_unconstrained(u, problem.scenario)
     tr = rollout(
         problem.plant,
         gains,
         trial,
-        problem.scenario,
+        scenario,
         problem.horizon,
         checkpoint=problem.checkpoint,
         truncate_every=problem.truncate_every,
     )
-    return trial_errors(tr, problem.scenario, problem.loss)
+    return trial_errors(tr, scenario, problem.loss)
 
 
 def value_and_grad(problem: Problem) -> Callable:

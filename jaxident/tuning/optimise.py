@@ -34,7 +34,7 @@ from jaxident.tuning.loss import (
     loss_fn,
     value_and_grad,
 )
-from jaxident.tuning.params import DEFAULT_FREE, to_unconstrained
+from jaxident.tuning.params import DEFAULT_FREE, reference_names, to_unconstrained
 from jaxident.types import Gains, TrialParams, paper_gains
 
 # `--scenario all`: one gain set tuned on the paper's three experiments at once.
@@ -97,6 +97,12 @@ class TuneConfig:
         if self.loss.penalties not in PENALTIES:
             raise ValueError(
                 f"unknown --penalties {self.loss.penalties!r}; choose one of {', '.join(PENALTIES)}"
+            )
+        ref = reference_names(self.free)
+        if ref and isinstance(sc, tuple):
+            raise ValueError(
+                f"--free {','.join(ref)}: reference-motion parameters need one --scenario, not "
+                "'all' (the three experiments command different motions)"
             )
         if isinstance(sc, tuple):
             for what, n in (("--batch", self.batch), ("--val-trials", self.val_trials)):
@@ -277,17 +283,19 @@ def tune(
                     f"{out} already holds a tuning run; pass --resume or another --out"
                 )
             checkpoint.check_resume_config(checkpoint.read_config(out), cfg)
-            template = opt.init(to_unconstrained(fixed, cfg.free))
+            template = opt.init(to_unconstrained(fixed, cfg.free, scenario))
             state = checkpoint.load_state(out, template, fixed)
         checkpoint.write_config(out, cfg.to_json())
 
     if state is None:
-        u0 = to_unconstrained(fixed, cfg.free)
-        # Penalty thresholds from the paper's gains on the validation trials
-        # (the allowance is relative to the paper, wherever the run starts).
+        u0 = to_unconstrained(fixed, cfg.free, scenario)
+        # Penalty thresholds from the paper's gains and the scenario's own
+        # reference motion on the validation trials (the allowance is
+        # relative to the paper, wherever the run starts).
         big = jnp.asarray(jnp.inf, fixed.alpha.dtype)
         paper = paper_gains()
-        _, aux0 = eval_fn(to_unconstrained(paper, cfg.free), paper, val, Limits(big, big))
+        u_paper = to_unconstrained(paper, cfg.free, scenario)
+        _, aux0 = eval_fn(u_paper, paper, val, Limits(big, big))
         L = cfg.loss
         limits = Limits(
             jnp.asarray(L.force_limit or L.force_ratio * np.asarray(aux0["force_peak"]), big.dtype),

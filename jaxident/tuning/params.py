@@ -1,13 +1,18 @@
-"""Unconstrained coordinates of the tunable gains (docs/TUNING.md).
+"""Unconstrained coordinates of the tunable gains and reference motion (docs/TUNING.md).
 
 Positive gains are tuned as their logarithm, the SPD covariances Q and R
 (eqs. (12)–(13)) through a row-scaled Cholesky factor, and the ECTS linking
 number α ∈ [0, 1] (eq. (10)) as its logit, so the optimiser cannot leave the
-valid sets.
+valid sets. The reference motion (the amplitudes and frequency of the
+sinusoids v_d and ω_d of eqs. (14), (17), and the ratio of ω_d's frequency
+to v_d's, docs/ALGORITHM.md §2.7) is not a gain but a field of the
+`Scenario`; it is tunable the same way (logarithm) for excitation design
+(docs/STUDIES.md §5).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Sequence
 
 import jax
@@ -20,7 +25,11 @@ Array = jax.Array
 
 POSITIVE = ("gamma_t", "gamma_k", "alpha_f", "beta_f", "alpha_tau", "beta_tau")
 COVARIANCES = ("Q", "R")
-TUNABLE = POSITIVE + COVARIANCES + ("alpha",)
+GAINS = POSITIVE + COVARIANCES + ("alpha",)
+# Fields of the `Scenario`, all positive: v_d = v_amp sin(2π f t) and
+# ω_d = w_amp sin(2π f w_freq_ratio t) (the ratio acts only when both DOF run).
+REFERENCE = ("v_amp", "w_amp", "freq_hz", "w_freq_ratio")
+TUNABLE = GAINS + REFERENCE
 # α is left out by default: on the analytic plant its gradient is zero (a
 # change of α adds a common rigid motion of both arms, which nothing measured
 # in {h_e2} sees; docs/TUNING.md). Gains a scenario does not use (γ_k, α_τ,
@@ -69,10 +78,29 @@ def unconstrained_to_spd(u: Array) -> Array:
     return L @ L.T
 
 
-def to_unconstrained(gains: Gains, free: Sequence[str]) -> dict[str, Array]:
-    """The free gains in unconstrained coordinates: log, Cholesky (see above), logit."""
+def reference_names(free: Sequence[str]) -> tuple[str, ...]:
+    """The reference-motion parameters among ``free``."""
+    return tuple(n for n in free if n in REFERENCE)
+
+
+def to_unconstrained(gains: Gains, free: Sequence[str], scenario=None) -> dict[str, Array]:
+    """The free parameters in unconstrained coordinates: log, Cholesky (see above), logit.
+
+    Reference-motion parameters (`REFERENCE`) are read from ``scenario``.
+
+    Raises:
+      ValueError: for a reference parameter without a single ``scenario``.
+    """
     u = {}
     for name in free:
+        if name in REFERENCE:
+            if scenario is None or isinstance(scenario, tuple):
+                raise ValueError(
+                    f"the reference parameter {name} needs one scenario to start from "
+                    "(not --scenario all: the three experiments command different motions)"
+                )
+            u[name] = jnp.log(jnp.asarray(getattr(scenario, name), gains.alpha.dtype))
+            continue
         x = getattr(gains, name)
         if name in POSITIVE:
             u[name] = jnp.log(x)
@@ -84,9 +112,14 @@ def to_unconstrained(gains: Gains, free: Sequence[str]) -> dict[str, Array]:
 
 
 def from_unconstrained(u: dict[str, Array], fixed: Gains) -> Gains:
-    """Gains with the entries of ``u`` mapped back to their valid sets, the rest from ``fixed``."""
+    """Gains with the entries of ``u`` mapped back to their valid sets, the rest from ``fixed``.
+
+    Reference-motion entries are left out (`reference_from_unconstrained`).
+    """
     new = {}
     for name, v in u.items():
+        if name in REFERENCE:
+            continue
         if name in POSITIVE:
             new[name] = jnp.exp(v)
         elif name in COVARIANCES:
@@ -96,3 +129,25 @@ def from_unconstrained(u: dict[str, Array], fixed: Gains) -> Gains:
         else:
             raise ValueError(f"unknown parameter {name!r}; valid names: {', '.join(TUNABLE)}")
     return fixed._replace(**new)
+
+
+def reference_from_unconstrained(u: dict[str, Array], scenario):
+    """``scenario`` with the reference-motion entries of ``u`` (exp of each) in place.
+
+    Returns ``scenario`` itself when ``u`` has none. The values may be traced:
+    the controller computes the references from them with array ops.
+    """
+    new = {name: jnp.exp(v) for name, v in u.items() if name in REFERENCE}
+    if not new:
+        return scenario
+    if isinstance(scenario, tuple):
+        raise ValueError(
+            f"reference parameters {', '.join(new)} need a single scenario, not --scenario all"
+        )
+    return dataclasses.replace(scenario, **new)
+
+
+def reference_values(u: dict, scenario) -> dict[str, float]:
+    """The reference motion of ``scenario`` with ``u``'s entries, as plain floats."""
+    sc = reference_from_unconstrained(u, scenario)
+    return {name: float(getattr(sc, name)) for name in REFERENCE}

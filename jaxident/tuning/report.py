@@ -24,11 +24,11 @@ from jaxident.scenarios import Scenario
 from jaxident.tuning.checkpoint import to_jax, to_numpy
 from jaxident.tuning.loss import Problem, batch_loss, traces
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, TuneConfig, TuneResult, trials_for
-from jaxident.tuning.params import TUNABLE, from_unconstrained
+from jaxident.tuning.params import GAINS, REFERENCE, from_unconstrained, reference_values
 from jaxident.types import Gains, Trace, TrialParams, paper_gains
 
 
-def gains_json(g: Gains, names: Sequence[str] = TUNABLE) -> dict:
+def gains_json(g: Gains, names: Sequence[str] = GAINS) -> dict:
     """JSON-ready values (lists for Q and R) of the named gains (default: the tunable ones)."""
     return gains_io.gains_json(g, names)
 
@@ -112,6 +112,15 @@ def write_report(
     compared = [("paper", paper), ("tuned", tuned)]
     if cfg.start_gains:
         compared.insert(1, ("start", gains_from_json(cfg.start_gains)))
+    # A run that tunes the reference motion (one scenario) compares the
+    # tuned motion too; the paper's and the start's are the scenario's own.
+    tuned_ref = {k: v for k, v in res.best_u.items() if k in REFERENCE}
+
+    def motion(name: str, sc: Scenario) -> Scenario:
+        if name != "tuned" or not tuned_ref:
+            return sc
+        return dataclasses.replace(sc, **reference_values(to_jax(tuned_ref), sc))
+
     # Report at ≥ 30 s so the 25 s figure exists; the loss uses the first
     # `cfg.horizon` seconds of the same (causal) rollout.
     long = Horizon(seconds=max(cfg.horizon, 30.0), record_hz=cfg.record_hz)
@@ -136,8 +145,9 @@ def write_report(
         train = trials_for(one, ranges, cfg.seed, per, plant=plant)
         test = trials_for(one, ranges, cfg.seed + TEST_SEED_OFFSET, per, plant=plant)
         for name, g in compared:
-            tr_loss[name] += loss_of(evaluate(plant, g, train, sc, long), sc, j)
-            tt = evaluate(plant, g, test, sc, long)
+            msc = motion(name, sc)
+            tr_loss[name] += loss_of(evaluate(plant, g, train, msc, long), sc, j)
+            tt = evaluate(plant, g, test, msc, long)
             test_traces[sc.name, name] = tt
             ho_loss[name] += loss_of(tt, sc, j)
             ho_theta.setdefault(name, {})[sc.name] = theta_summary(tt, sc)
@@ -147,6 +157,11 @@ def write_report(
         if len(scenarios) == 1:  # one scenario: the schema of single-scenario runs
             ho_theta[name] = ho_theta[name][scenarios[0].name]
     ho_force["ratio"] = ho_force["tuned"] / ho_force["paper"]
+    if tuned_ref:
+        result["reference"] = {
+            name: {k: getattr(motion(name, scenarios[0]), k) for k in REFERENCE}
+            for name, _ in compared
+        }
     result.update(
         train_loss=tr_loss,
         heldout_loss=ho_loss,
