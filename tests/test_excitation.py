@@ -9,10 +9,12 @@ from jaxident.cli import main as cli_main
 from jaxident.studies import excitation
 
 
-def test_reached_is_the_first_sample_at_or_below_the_level():
+def test_reached_and_stays_below():
     t = np.arange(6.0)
     assert excitation.reached(t, np.array([5.0, 3.0, 1.0, 2.0, 0.5, 0.4]), 1.0) == 2.0
     assert excitation.reached(t, np.full(6, 2.0), 1.0) is None
+    assert excitation.stays_below(t, np.array([5.0, 0.5, 2.0, 1.0, 0.5, 0.4]), 1.0) == 3.0
+    assert excitation.stays_below(t, np.array([5.0, 0.5, 0.5, 0.5, 0.5, 2.0]), 1.0) is None
 
 
 def test_study_refuses_a_run_without_a_tuned_motion(tmp_path):

@@ -11,13 +11,13 @@ sooner lowers the loss) under the force and joint-speed allowances of any
 tuning run (1.2× and 1.5× the paper's mean peaks). This module then runs the
 scenario's own motion and the tuned one on the same held-out trials (seeds
 no tuning step or validation drew), with the run's gains, physics and loop,
-and writes ``excitation.json``: per motion the mean errors at 5, 10, 25 s,
+and writes ``excitation.json``: per motion the mean errors at 5, 10, 25 s;
 when the mean θ_t (θ_k, ‖p_c − p̂_c‖) first reaches the paper motion's 25 s
-value (first sample at or below it), the per-trial times to θ_t ≤ 0.05 and
-≤ 0.025 rad (first time after which it stays below; median and the fraction
-that get there), and the peak
-force and joint-speed distributions; ``excitation.png`` shows θ_t, θ_k and
-‖p_c − p̂_c‖ against time as 5–95 % bands.
+value, and from when on it stays there; the per-trial times to θ_t ≤ 0.05
+and ≤ 0.025 rad (first time after which it stays below: median, and the
+fraction that get there); the peak force and joint-speed distributions.
+``excitation.png`` shows θ_t, θ_k and ‖p_c − p̂_c‖ against time as 5–95 %
+bands.
 """
 
 from __future__ import annotations
@@ -53,6 +53,12 @@ def reached(t: np.ndarray, curve: np.ndarray, level: float) -> float | None:
     return float(t[np.argmax(hit)]) if hit.any() else None
 
 
+def stays_below(t: np.ndarray, curve: np.ndarray, level: float) -> float | None:
+    """First time after which ``curve`` stays ≤ ``level`` to the end (None if never)."""
+    tc = convergence_time(t, curve[None], level)[0]
+    return float(tc) if np.isfinite(tc) else None
+
+
 def summarise(trace, finite: np.ndarray, fields, paper_at_25: dict | None) -> dict:
     """One motion's row of ``excitation.json`` (finite trials only)."""
     t = np.asarray(trace.time)[0]
@@ -75,6 +81,7 @@ def summarise(trace, finite: np.ndarray, fields, paper_at_25: dict | None) -> di
             **at,
             "p95_at_25s": float(np.percentile(x[:, i25], 95)),
             "mean_reaches_paper_25s_at_s": reached(t, mean, level),
+            "mean_stays_below_paper_25s_from_s": stays_below(t, mean, level),
             "time_to": conv,
         }
     fpk = np.max(np.asarray(trace.force_peak)[finite], -1)
