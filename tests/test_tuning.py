@@ -292,10 +292,10 @@ def test_tuned_reference_motion_runs_as_the_static_one():
     lim = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
     moved = dataclasses.replace(SCENARIO, v_amp=0.02, w_amp=0.08, freq_hz=0.3, w_freq_ratio=1.5)
     free = tuning.REFERENCE
-    u = tuning.to_unconstrained(g, free, moved)
-    traced = tuning.make_eval(tuning.Problem(plant, SCENARIO, HORIZON, free))(u, g, trials, lim)
+    ev = tuning.make_eval(tuning.Problem(plant, SCENARIO, HORIZON, free))
+    traced = ev(tuning.to_unconstrained(g, free, moved), g, trials, lim)
+    base = ev(tuning.to_unconstrained(g, free, SCENARIO), g, trials, lim)
     static = tuning.make_eval(tuning.Problem(plant, moved, HORIZON, ()))({}, g, trials, lim)
-    base = tuning.make_eval(tuning.Problem(plant, SCENARIO, HORIZON, ()))({}, g, trials, lim)
     np.testing.assert_allclose(float(traced[0]), float(static[0]), rtol=REFERENCE_RTOL)
     # Not void: the moved motion changes this loss by ~3e-4 relative in 0.2 s.
     assert abs(float(base[0]) - float(static[0])) > 10 * REFERENCE_RTOL * float(static[0])

@@ -121,6 +121,13 @@ def main(argv=None) -> int:
     p.add_argument("--run", type=Path, required=True, help="a 'jaxident tune' run directory")
     p.add_argument("--trials", type=int, default=200)
     p.add_argument("--horizon", type=float, default=30.0)
+    p.add_argument(
+        "--plant",
+        choices=["analytic", "mjx"],
+        default=None,
+        help="run the comparison on this plant (default: the run's; a motion tuned on the "
+        "analytic plant checked on the robot)",
+    )
     p.add_argument("--out", type=Path, default=Path("results/excitation"))
     args = p.parse_args(argv)
     tuned_file = args.run / "tuned.json"
@@ -138,8 +145,10 @@ def main(argv=None) -> int:
         "paper": base,
         "tuned": dataclasses.replace(base, **tuned["reference"]["tuned"]),
     }
+    plant_name = args.plant or cfg.plant
+    control_hz = cfg.control_hz if plant_name == cfg.plant else None
     plant, ranges = make_plant(
-        cfg.plant, cfg.control_hz, cfg.sensors, *cfg.robot_args(), physics=cfg.physics
+        plant_name, control_hz, cfg.sensors, *cfg.robot_args(), physics=cfg.physics
     )
     seed = cfg.seed + TEST_SEED_OFFSET + 1  # beyond the run's own held-out report
     trials, rejected = checked_trials(plant, ranges, base, seed, args.trials, cfg.initial_error)
@@ -150,7 +159,8 @@ def main(argv=None) -> int:
     fields = ["theta_t"] * base.translate + ["theta_k"] * base.rotate + ["pc_error"]
     out = {
         "run": str(args.run),
-        "plant": cfg.plant,
+        "plant": plant_name,
+        "tuned_on": cfg.plant,
         "scenario": base.name,
         "physics": cfg.physics,
         "seed": seed,
