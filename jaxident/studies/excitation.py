@@ -1,7 +1,7 @@
 """Excitation design: a reference motion tuned by gradient against the paper's (STUDIES.md §5).
 
     jaxident tune --scenario simultaneous --free v_amp,w_amp,freq_hz,w_freq_ratio \\
-        --time-power 0 --horizon 25 --w-qdot 10 --batch 16 --steps 40 --out results/excite
+        --time-power 0 --horizon 25 --w-qdot 10 --batch 16 --steps 80 --out results/excite
     python -m jaxident.studies.excitation --run results/excite --trials 200 --out results/excitation
 
 The tuning run (`jaxident tune` with the reference-motion parameters free,
