@@ -14,10 +14,10 @@ no tuning step or validation drew), with the run's gains, physics and loop,
 and writes ``excitation.json``: per motion the mean errors at 5, 10, 25 s;
 when the mean θ_t (θ_k, ‖p_c − p̂_c‖) first reaches the paper motion's 25 s
 value, and from when on it stays there; the per-trial times to θ_t ≤ 0.05
-and ≤ 0.025 rad (first time after which it stays below: median, and the
-fraction that get there); the peak force and joint-speed distributions.
-``excitation.png`` shows θ_t, θ_k and ‖p_c − p̂_c‖ against time as 5–95 %
-bands.
+and ≤ 0.025 rad (first time after which it stays below: the fraction that
+get there, and the median; `studies.sensors.convergence_summary`); the
+peak force and joint-speed distributions. ``excitation.png`` shows θ_t, θ_k
+and ‖p_c − p̂_c‖ against time as 5–95 % bands.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from jaxident.plants.factory import make_plant
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
 from jaxident.stats import distribution
-from jaxident.studies.sensors import convergence_time
+from jaxident.studies.sensors import convergence_summary, convergence_time
 from jaxident.trials import checked_trials
 from jaxident.tuning.checkpoint import read_config
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, TuneConfig
@@ -69,14 +69,7 @@ def summarise(trace, finite: np.ndarray, fields, paper_at_25: dict | None) -> di
         mean = x.mean(0)
         at = {f"at_{s:g}s": float(mean[report_index(trace, s)]) for s in TIMES_S}
         level = at[f"at_{REPORT_S:g}s"] if paper_at_25 is None else paper_at_25[q]
-        conv = {}
-        for thr in THRESHOLDS[q]:
-            tc = convergence_time(t, x, thr)
-            ok = np.isfinite(tc)
-            conv[f"below_{thr:g}"] = {
-                "median_s": float(np.median(tc)) if np.isfinite(np.median(tc)) else None,
-                "fraction": float(ok.mean()),
-            }
+        conv = {f"below_{thr:g}": convergence_summary(t, x, thr) for thr in THRESHOLDS[q]}
         row[q] = {
             **at,
             "p95_at_25s": float(np.percentile(x[:, i25], 95)),

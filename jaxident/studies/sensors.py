@@ -46,6 +46,17 @@ def convergence_time(t: np.ndarray, x: np.ndarray, below: float) -> np.ndarray:
     return np.where(stays.any(-1), t[first], np.inf)
 
 
+def convergence_summary(t: np.ndarray, x: np.ndarray, below: float) -> dict:
+    """The fraction of trials whose ``x`` stays ≤ ``below`` from some time on, and the
+    median of that time (None when the median trial never gets there)."""
+    tc = convergence_time(t, x, below)
+    median = np.median(tc)
+    return {
+        "converged": float(np.isfinite(tc).mean()),
+        "median_convergence_s": float(median) if np.isfinite(median) else None,
+    }
+
+
 def gramian_lambda_min(t: np.ndarray, f: np.ndarray, times_s=TIMES_S) -> dict:
     """Observability of (12) from recorded wrist forces ``f`` (trials, samples, S, 3).
 
@@ -84,11 +95,9 @@ def summarise(trace, finite, scenario) -> dict:
     fields = ["theta_t"] * scenario.translate + ["theta_k"] * scenario.rotate + ["pc_error"]
     for q in fields:
         x = np.asarray(getattr(trace, q))[finite]
-        tc = convergence_time(t, x, CONVERGED[q])
         out[q] = {
             **{f"at_{s:g}s": float(x[:, report_index(trace, s)].mean()) for s in TIMES_S},
-            "converged": float(np.isfinite(tc).mean()),
-            "median_convergence_s": float(np.median(tc)) if np.isfinite(np.median(tc)) else None,
+            **convergence_summary(t, x, CONVERGED[q]),
         }
     return out
 
