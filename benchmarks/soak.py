@@ -25,7 +25,7 @@ from jaxident.gains_io import load_gains
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, LOOPS, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATIONS, get_scenario
 from jaxident.trials import sample_trials
 
 QUANTITIES = {
@@ -79,6 +79,9 @@ def main(argv=None) -> int:
     p.add_argument("--gains", type=Path, default=None)
     p.add_argument("--loop", default=DEFAULT_LOOP, choices=sorted(LOOPS), help="loop variant")
     p.add_argument("--max-force", type=float, default=None)
+    p.add_argument(
+        "--observation", default="paper", choices=sorted(OBSERVATIONS), help="filter observation"
+    )
     p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))
     args = p.parse_args(argv)
@@ -92,6 +95,7 @@ def main(argv=None) -> int:
     batch = {}
     for name in names:
         sc = get_scenario(name).with_loop(args.loop, args.max_force)
+        sc = sc.with_observation(args.observation)
         trials = sample_trials(
             args.seed,
             args.trials,
@@ -151,6 +155,7 @@ def main(argv=None) -> int:
                 loop=args.loop,
                 mixed=args.mixed,
                 max_force=args.max_force,
+                observation=args.observation,
                 gains=str(args.gains) if args.gains else "paper",
                 scenarios=rows,
             ),

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 
 from jaxident import adaptive, ects, kalman
 from jaxident.geometry import safe_norm, smoothstep, unit
-from jaxident.scenarios import Scenario, both_dof, select
+from jaxident.scenarios import Scenario, axis_observation, both_dof, select
 from jaxident.smallmat import matmul as mm
 from jaxident.types import CtrlState, EstimatorInit, Gains, Measurement
 
@@ -68,8 +68,8 @@ def step(
     Returns:
       The new state and q̇, shape (n,).
     """
-    # Joint location, eqs. (12)-(13).
-    p_hat, P = kalman.filter_step(
+    # Joint location, eqs. (12)-(13); "robust": only the torque about k̂ (§2.8).
+    filter_args = (
         state.p_hat,
         state.P,
         meas.p1,
@@ -80,6 +80,11 @@ def step(
         gains.Q,
         gains.R,
         dt,
+    )
+    p_hat, P = select(
+        axis_observation(scenario),
+        lambda: kalman.filter_step(*filter_args, axis=unit(mm(meas.R2, state.k_hat_e2))),
+        lambda: kalman.filter_step(*filter_args),
     )
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.

@@ -39,6 +39,30 @@ def observation_model(f: Array, tau: Array, p_s: Array) -> tuple[Array, Array]:
     return y.reshape(-1), (-skew(f)).reshape(-1, 3)
 
 
+def axis_observation(y: Array, C: Array, Q_blk: Array, k: Array) -> tuple[Array, Array, Array]:
+    """Only the torque about the hinge axis k of each sensor's rows of (12).
+
+    A hinge transmits no torque about its free axis k, whatever it transmits
+    normal to k (a line contact's couple, its own reaction): kᵀτ = kᵀ(r × f)
+    holds when the three rows of (12) do not (docs/ALGORITHM.md §2.8). Each
+    sensor's three rows are projected on k, y ← k kᵀ y and C ← k kᵀ C, so
+    the shapes stay those of the paper's model; the rows normal to k get
+    the noise covariance kᵀQk with zero innovation and zero C, which makes
+    the Kalman gain exactly the scalar update on kᵀy alone.
+
+    Args:
+      y: (3S,), C: (3S, 3), Q_blk: (3S, 3S) from `observation_model` and
+        blockdiag(Q, …).
+      k: (3,) unit hinge axis (world frame), e.g. the estimate k̂.
+    """
+    S = y.shape[0] // 3
+    Pk = jnp.outer(k, k)
+    Pi = block_diag(*([Pk] * S))
+    rest = jnp.eye(3 * S, dtype=y.dtype) - Pi
+    q = jnp.sum(mm(Q_blk[:3, :3], k) * k)
+    return mm(Pi, y), mm(Pi, C), mm(mm(Pi, Q_blk), Pi) + q * rest
+
+
 def riccati_rhs(P: Array, A: Array, C: Array, Q: Array, R: Array) -> Array:
     """Ṗ = A P + P Aᵀ + R − P Cᵀ Q⁻¹ C P, the Riccati flow of eq. (13)."""
     return A @ P + P @ A.T + R - P @ C.T @ jnp.linalg.solve(Q, C @ P)
@@ -70,7 +94,7 @@ def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     return p_new, 0.5 * (P_new + P_new.T)
 
 
-def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt) -> tuple[Array, Array]:
+def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None) -> tuple[Array, Array]:
     """One control period of the joint-location filter (13).
 
     Args:
@@ -79,12 +103,14 @@ def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt) -> tuple[Array, Array]:
       f, tau, p_s: (S, 3) sensor wrenches and sensor-arm positions.
       Q: (3, 3) observation covariance per sensor; R: (3, 3) process covariance.
       dt: control period.
+      axis: None for the paper's observation (12); a (3,) unit hinge axis for
+        the torque-free row only (`axis_observation`, ``--observation robust``).
     """
-    _, p_pred, P_pred, y, C, Q_blk = filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt)
+    _, p_pred, P_pred, y, C, Q_blk = filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis)
     return update(p_pred, P_pred, y, C, Q_blk, dt)
 
 
-def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt):
+def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None):
     """What `filter_step` updates with: A, the prediction (p̂, P), y, C and blockdiag(Q, …).
 
     For evaluations that need the filter's gain (`gain(P_pred, C, Q_blk / dt)`).
@@ -92,7 +118,10 @@ def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt):
     A, B, c = process_model(p1, v1)
     p_pred, P_pred = predict(p_hat, P, A, B @ v1[:3] + c, R, dt)
     y, C = observation_model(f, tau, p_s)
-    return A, p_pred, P_pred, y, C, block_diag(*([Q] * f.shape[0]))
+    Q_blk = block_diag(*([Q] * f.shape[0]))
+    if axis is not None:
+        y, C, Q_blk = axis_observation(y, C, Q_blk, axis)
+    return A, p_pred, P_pred, y, C, Q_blk
 
 
 def error_covariance_step(Sigma, A, K, C, Q_true, R_true, dt) -> Array:

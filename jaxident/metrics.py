@@ -5,22 +5,28 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxident.geometry import angle, proj, safe_norm
+from jaxident.geometry import angle, proj, safe_norm, unit
 from jaxident.types import CtrlState, Measurement, Truth
 
 Array = jax.Array
 
 
 def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array]:
-    """θ_t = ∠(t, t̂), θ_k = ∠(k, k̂), ‖p_c − p̂_c‖ and its part off the axis k (Sec. V-A)."""
+    """θ_t = ∠(t, t̂), θ_k = ∠(k, k̂), ‖p_c − p̂_c‖, its part off the axis k (Sec. V-A)
+    and p_c − p̂_c along the joint's axes (t made normal to k, k × t, k) and in the rod
+    frame {h_e1} (where p_c is fixed and the filter's prediction (4) keeps p̂_c fixed:
+    only the filter's updates change it there)."""
     t_hat = meas.R2 @ state.t_hat_e2
     k_hat = meas.R2 @ state.k_hat_e2
     e = truth.p_c - state.p_hat
+    u = unit(proj(truth.k) @ truth.t)
     return dict(
         theta_t=angle(truth.t, t_hat),
         theta_k=angle(truth.k, k_hat),
         pc_error=safe_norm(e),
         pc_error_perp=safe_norm(proj(truth.k) @ e),
+        pc_error_c=jnp.stack([u @ e, jnp.cross(truth.k, u) @ e, truth.k @ e]),
+        pc_error_e1=meas.R1.T @ e,
         t_hat=t_hat,
         k_hat=k_hat,
     )

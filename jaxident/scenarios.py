@@ -45,6 +45,10 @@ class Scenario:
         only translate or only rotate.
       loop: name of the loop variant these flags came from (see `LOOPS`);
         the defaults are the ``"safe"`` loop.
+      observation: the joint-location filter's observation model (see
+        `OBSERVATIONS`): ``"paper"`` (default), all three rows of (12);
+        ``"robust"``, only the torque about k̂, which a hinge cannot transmit
+        (docs/ALGORITHM.md §2.8).
     """
 
     name: str
@@ -60,6 +64,15 @@ class Scenario:
     limit_width: float | None = 0.1
     w_freq_ratio: float = 2.0
     loop: str = "safe"
+    observation: str = "paper"
+
+    def with_observation(self, observation: str) -> Scenario:
+        """This scenario with the joint-location observation model ``observation``."""
+        if observation not in OBSERVATIONS:
+            raise ValueError(
+                f"unknown observation model {observation!r}; choose from {', '.join(OBSERVATIONS)}"
+            )
+        return dataclasses.replace(self, observation=observation)
 
     def with_loop(self, loop: str, max_force: float | None = None) -> Scenario:
         """This scenario with the flags of loop variant ``loop`` and a force limit."""
@@ -85,6 +98,12 @@ LOOPS = {
     "robust": dict(null_eps=1e-4, rotation_force_loop=True, limit_width=0.1, w_freq_ratio=2.0),
 }
 DEFAULT_LOOP = "safe"
+
+# Observation models of the joint-location filter (docs/ALGORITHM.md §2.8).
+OBSERVATIONS = {
+    "paper": "all three rows of (12): the joint transmits no torque",
+    "robust": "only the torque about k̂, which a hinge cannot transmit (line contacts)",
+}
 
 
 TRANSLATIONAL = Scenario("translational", translate=True, rotate=False)
@@ -124,6 +143,7 @@ class ScenarioData(NamedTuple):
     max_force: jax.Array  # inf: no limit
     limit_width: jax.Array  # 0: no joint weighting
     w_freq_ratio: jax.Array
+    axis_observation: jax.Array  # bool: observation "robust"
 
     @staticmethod
     def stack(scenarios: Sequence[Scenario], counts: Sequence[int]) -> ScenarioData:
@@ -149,6 +169,9 @@ class ScenarioData(NamedTuple):
                 np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
             ),
             w_freq_ratio=rep("w_freq_ratio", np.float32),
+            axis_observation=jnp.asarray(
+                np.repeat([sc.observation == "robust" for sc in scenarios], counts)
+            ),
         )
 
 
@@ -162,6 +185,13 @@ def select(flag, on_true, on_false):
         return on_true() if flag else on_false()
     a, b = on_true(), on_false()
     return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, x, y), a, b)
+
+
+def axis_observation(scenario):
+    """Whether the filter observes only the torque about k̂ (a bool, or a per-trial array)."""
+    if isinstance(scenario, ScenarioData):
+        return scenario.axis_observation
+    return scenario.observation == "robust"
 
 
 def both_dof(scenario):

@@ -34,7 +34,7 @@ SETTINGS = "settings.json"
 VERSION = 1
 # Settings a study recorded before they existed had, implicitly (a resume
 # compares against these): the default physics (docs/ALGORITHM.md §3).
-LEGACY_SETTINGS = {"physics": "default"}
+LEGACY_SETTINGS = {"physics": "default", "observation": "paper"}
 
 # Largest chunk `--chunk auto` picks, per plant and backend (trials per call,
 # all devices together). Throughput stops growing well before memory runs out
@@ -76,9 +76,11 @@ def _backend() -> str:
 
 
 def scenario_of(settings: dict, name: str):
-    """The `Scenario` ``name`` with the study's loop and force limit."""
-    return get_scenario(name).with_loop(
-        settings.get("loop", DEFAULT_LOOP), settings.get("max_force")
+    """The `Scenario` ``name`` with the study's loop, force limit and observation model."""
+    return (
+        get_scenario(name)
+        .with_loop(settings.get("loop", DEFAULT_LOOP), settings.get("max_force"))
+        .with_observation(settings.get("observation", "paper"))
     )
 
 
@@ -101,11 +103,12 @@ def settings_for(
     loop: str = DEFAULT_LOOP,
     max_force: float | None = None,
     physics: str = "default",
+    observation: str = "paper",
 ) -> dict:
     """Every setting a study's results depend on, as JSON data (``chunk`` None: auto)."""
     get_physics(physics)
     for name in scenarios:
-        get_scenario(name).with_loop(loop, max_force)
+        get_scenario(name).with_loop(loop, max_force).with_observation(observation)
     horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
     n_rec, _ = horizon.layout(dt)
     segment_s = default_segment_s(plant) if segment_s is None else segment_s
@@ -120,6 +123,7 @@ def settings_for(
         "loop": loop,
         "max_force": None if max_force is None else float(max_force),
         "physics": physics,
+        "observation": observation,
         "scenarios": list(scenarios),
         "trials": int(trials),
         "seed": int(seed),

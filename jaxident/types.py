@@ -144,6 +144,8 @@ class Trace(NamedTuple):
     theta_k: Array  # shape=(), angle between k and k̂ [rad]
     pc_error: Array  # shape=(), ‖p_c − p̂_c‖ [m]
     pc_error_perp: Array  # shape=(), ‖P̄(k)(p_c − p̂_c)‖, off the rotation axis [m]
+    pc_error_c: Array  # shape=(3,), p_c − p̂_c along (t, k × t, k), the joint's own axes [m]
+    pc_error_e1: Array  # shape=(3,), p_c − p̂_c in the rod frame {h_e1}, where both move rigidly [m]
     t_hat: Array  # shape=(3,), world frame
     k_hat: Array  # shape=(3,), world frame
     p_hat: Array  # shape=(3,)

@@ -127,6 +127,19 @@ _REF_CASES = {
         dataclasses.replace(_QUIET, bias_f=0.2, bias_tau=0.02).with_physics(line_offset=0.01),
     ),
     "rotational_backlash": ("rotational", _PLANT, _QUIET.with_physics(backlash=0.01)),
+    # --observation robust (the torque about k̂ only) under a line contact, one
+    # sensor and two (the reference updates with scalar rows, the library with
+    # projected ones: docs/ALGORITHM.md §2.8).
+    "rotational_robust_line_contact": (
+        jaxident.get_scenario("rotational").with_observation("robust"),
+        _PLANT,
+        _QUIET.with_physics(line_offset=0.02, friction_r=0.05),
+    ),
+    "simultaneous_two_sensors_robust": (
+        jaxident.get_scenario("simultaneous").with_observation("robust"),
+        AnalyticPlant(n_sensors=2),
+        _QUIET.with_physics(line_offset=0.01),
+    ),
 }
 # The backlash law of docs/ALGORITHM.md §3 is shifted to vanish at δ = 0, so the
 # plant and the reference agree there although they treat ‖δ‖ ~ 1e-17 differently.
@@ -191,7 +204,7 @@ def test_plant_wrench_matches_reference(seed):
 @pytest.mark.parametrize("case", list(_ref_case_params()))
 def test_rollout_matches_numpy_reference(case):
     name, plant, ranges = _REF_CASES[case]
-    scenario = jaxident.get_scenario(name)
+    scenario = name if isinstance(name, Scenario) else jaxident.get_scenario(name)
     trials = jaxident.sample_trials(
         11,
         _REF_TRIALS,

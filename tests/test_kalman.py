@@ -254,3 +254,56 @@ def test_filter_converges_under_persistent_excitation(n_sensors):
         along = np.dot(p_c[-1] - p_hat, u)
         assert abs(along0) > 0.05 * e0
         np.testing.assert_allclose(along, along0, rtol=1e-3, err_msg="unobservable error changed")
+
+
+# --observation robust: projected rows vs one scalar row per sensor (float64).
+_AXIS_UPDATE_ATOL = 1e-12
+
+
+@pytest.mark.parametrize("n_sensors", [1, 2])
+def test_axis_observation_is_the_scalar_update_on_the_torque_about_k(n_sensors):
+    """`axis_observation` keeps the shapes of (12) and gives exactly the Kalman update
+    with the rows kᵀ(τ_s − S(f_s) p_s) and variance kᵀQk alone (the reference's form)."""
+    rng = np.random.default_rng(n_sensors)
+    f, tau, ps = (rng.normal(size=(n_sensors, 3)) for _ in range(3))
+    A = rng.normal(size=(3, 3))
+    P = A @ A.T + np.eye(3)
+    p = rng.normal(size=3)
+    k = rng.normal(size=3)
+    k /= np.linalg.norm(k)
+    Q, dt = np.diag([2.0, 3.0, 5.0]), 0.1
+    y, C = kalman.observation_model(jnp.asarray(f), jnp.asarray(tau), jnp.asarray(ps))
+    Q_blk = jax.scipy.linalg.block_diag(*([jnp.asarray(Q)] * n_sensors))
+    yk, Ck, Qk = kalman.axis_observation(y, C, Q_blk, jnp.asarray(k))
+    assert yk.shape == y.shape and Ck.shape == C.shape and Qk.shape == Q_blk.shape
+    got = kalman.update(jnp.asarray(p), jnp.asarray(P), yk, Ck, Qk, dt)
+    want = nr.kalman_update(p, P, f, tau, ps, Q, dt, axis=k)
+    paper = nr.kalman_update(p, P, f, tau, ps, Q, dt)
+    for g, w, pp in zip(got, want, paper, strict=True):
+        np.testing.assert_allclose(np.asarray(g), w, rtol=0, atol=_AXIS_UPDATE_ATOL)
+        assert np.max(np.abs(w - pp)) > 1e-3  # the two models differ here
+
+
+def test_the_torque_about_k_is_free_of_transmitted_torque():
+    """On the analytic plant (noise-free, no friction about k), the row kᵀ(τ − S(f) p_e2)
+    is explained by the true joint exactly, with a line contact and the hinge's own
+    reaction loaded; the paper's three rows are not (docs/ALGORITHM.md §2.8)."""
+    import jaxident
+    from jaxident.plants.analytic import AnalyticPlant
+
+    plant = AnalyticPlant()
+    ranges = jaxident.TrialRanges().with_physics(
+        line_offset=0.02, sigma_f=0.0, sigma_tau=0.0, friction_t=0.0
+    )
+    trials = jaxident.sample_trials(3, 4, ranges, dtype=jnp.float64)
+    state = jax.vmap(plant.reset)(trials)
+    qd = np.random.default_rng(3).normal(size=(4, 12)) * np.array(([0.05] * 3 + [2.0] * 3) * 2)
+    for _ in range(3):
+        state = jax.vmap(plant.step)(state, jnp.asarray(qd))
+    meas, truth = jax.vmap(plant.measure)(state), jax.vmap(plant.truth)(state)
+    f, tau, p2 = np.asarray(meas.f[:, 0]), np.asarray(meas.tau[:, 0]), np.asarray(meas.p2)
+    residual = tau - np.cross(np.asarray(truth.p_c) - p2, f)  # what (9) leaves unexplained
+    k = np.asarray(truth.k)
+    about_k = np.abs(np.sum(residual * k, -1))
+    assert np.all(np.linalg.norm(residual, axis=-1) > 1e-2)  # torque is transmitted
+    assert np.all(about_k < 1e-9 * np.linalg.norm(tau, axis=-1)), about_k

@@ -40,6 +40,8 @@ def _trace(margins):
         theta_k=z,
         pc_error=z,
         pc_error_perp=z,
+        pc_error_c=z3,
+        pc_error_e1=z3,
         t_hat=z3,
         k_hat=z3,
         p_hat=z3,

@@ -108,7 +108,15 @@ def test_reproduce_summary_keeps_keys_and_adds_tails(tmp_path):
     """A synthetic trace: the tails against NumPy, the old keys unchanged, a tail table."""
     rng = np.random.default_rng(1)
     n, m = 5, 30
-    shape = {"t_hat": (3,), "k_hat": (3,), "p_hat": (3,), "f": (1, 3), "tau": (1, 3)}
+    shape = {
+        "t_hat": (3,),
+        "k_hat": (3,),
+        "p_hat": (3,),
+        "pc_error_c": (3,),
+        "pc_error_e1": (3,),
+        "f": (1, 3),
+        "tau": (1, 3),
+    }
     arrays = {
         f: rng.uniform(0.01, 0.2, (n, m) + shape.get(f, ())).astype(np.float32)
         for f in ji.Trace._fields

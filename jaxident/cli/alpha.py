@@ -23,6 +23,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, "mjx")
     options.add_robot(p)
     options.add_loop(p)
+    options.add_observation(p)
     options.add_physics(p)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
@@ -53,6 +54,7 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     sc = get_scenario(args.scenario).with_loop(args.loop, args.max_force)
+    sc = sc.with_observation(args.observation)
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(
         args.plant, None, 1, robot, args.rod_site, args.surface_site, physics=args.physics
@@ -73,6 +75,7 @@ def run(args) -> int:
         plant=args.plant,
         scenario=sc.name,
         physics=args.physics,
+        observation=args.observation,
         trials_per_alpha=args.trials,
         seed=args.seed,
         horizon_s=args.horizon,

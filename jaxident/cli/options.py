@@ -111,6 +111,20 @@ def add_loop(p: argparse.ArgumentParser) -> None:
     )
 
 
+def add_observation(p: argparse.ArgumentParser) -> None:
+    """``--observation {paper,robust}`` (docs/ALGORITHM.md §2.8)."""
+    from jaxident.scenarios import OBSERVATIONS
+
+    p.add_argument(
+        "--observation",
+        choices=list(OBSERVATIONS),
+        default="paper",
+        help="observation model of the joint-location filter (default: %(default)s, eq. (12); "
+        "'robust' uses only the torque about k, which a hinge cannot transmit, so a line "
+        "contact does not bias the estimate off the axis; docs/ALGORITHM.md §2.8)",
+    )
+
+
 def read_json_file(path: Path, option: str, what: str) -> Any:
     """The parsed JSON of a file the user named.
 

@@ -24,6 +24,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     options.add_plant(r)
     options.add_robot(r)
     options.add_loop(r)
+    options.add_observation(r)
     options.add_physics(r)
     r.add_argument(
         "--trials",
@@ -108,7 +109,10 @@ def run(args) -> int:
     gains = options.gains_file(args.gains, "--gains")
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    scenarios = [sc.with_loop(args.loop, args.max_force) for sc in scenario_list(args.scenarios)]
+    scenarios = [
+        sc.with_loop(args.loop, args.max_force).with_observation(args.observation)
+        for sc in scenario_list(args.scenarios)
+    ]
     plant, ranges = options.plant_from_args(args)
     validation.check_gains(gains)
     horizon = Horizon(seconds=args.horizon)
@@ -127,6 +131,7 @@ def run(args) -> int:
         "control_hz": float(round(1.0 / plant.dt, 6)),
         "loop": args.loop,
         "max_force": args.max_force,
+        "observation": args.observation,
         "report_at_s": float(args.report_at or report.REPORT_TIME_S),
         "physics": args.physics,
     }

@@ -38,6 +38,7 @@ def add_parser(sub) -> None:
     )
     options.add_plant(s)
     options.add_loop(s)
+    options.add_observation(s)
     options.add_physics(s)
     options.add_robot(s)
     s.add_argument(
@@ -147,6 +148,7 @@ def run_study(args) -> int:
         loop=args.loop,
         max_force=args.max_force,
         physics=args.physics,
+        observation=args.observation,
     )
     t0 = time.perf_counter()
     summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))

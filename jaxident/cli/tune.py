@@ -30,6 +30,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_plant(p, d.plant)
     options.add_robot(p)
     options.add_loop(p)
+    options.add_observation(p)
     options.add_physics(p)
     p.add_argument(
         "--scenario",
@@ -145,6 +146,7 @@ def config_from_args(args) -> TuneConfig:
         loop=args.loop,
         max_force=args.max_force,
         physics=args.physics,
+        observation=args.observation,
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,

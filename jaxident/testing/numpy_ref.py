@@ -368,12 +368,13 @@ def _block_diag_Q(Q, S):
     return np.kron(np.eye(S), np.ones((3, 3))) * np.tile(Q, (S, S))
 
 
-def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt):
+def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt, axis=None):
     """Kalman update with the observation (12), ALGORITHM.md §2 step 2.
 
     y_s = τ_s − S(f_s) p_s, C_s = −S(f_s), stacked over sensors; discrete
     observation covariance Q_blk / dt with Q_blk = blockdiag(Q, …). Joseph form,
-    then symmetrised.
+    then symmetrised. With ``axis`` (a unit k, ``--observation robust``): one
+    scalar row per sensor, kᵀy_s = kᵀC_s p with variance kᵀQk / dt (§2.8).
 
     Args:
         p_pred: (..., 3), P_pred: (..., 3, 3) predicted estimate and covariance.
@@ -389,6 +390,12 @@ def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt):
     y, C = _stack_observation(f, tau, p_sensors)
     S = y.shape[-1] // 3
     Qd = _block_diag_Q(Q, S) / dt
+    if axis is not None:
+        k = _f64(axis)
+        y = np.einsum("...si,...i->...s", y.reshape(y.shape[:-1] + (S, 3)), k)
+        C = np.einsum("...sij,...i->...sj", C.reshape(C.shape[:-2] + (S, 3, 3)), k)
+        q = np.einsum("...i,...ij,...j->...", k, _f64(Q), k)
+        Qd = q[..., None, None] * np.eye(S) / dt
     Ct = _T(C)
     Sinn = C @ P_pred @ Ct + Qd
     # K = P Cᵀ Sinn⁻¹  <=>  Kᵀ = Sinn⁻¹ C P (Sinn and P symmetric).
@@ -506,7 +513,7 @@ def controller_step(gains, state, meas, scenario, dt):
             ``w_amp``, ``freq_hz``; optional loop flags (ALGORITHM.md §2.5–2.6,
             absent: the paper's loop) ``null_eps``, ``limit_width`` (None: no
             weights), ``rotation_force_loop``, ``max_force`` (None: no limit),
-            ``w_freq_ratio`` (absent: 1).
+            ``w_freq_ratio`` (absent: 1), ``observation`` (absent: "paper").
         dt: control period [s].
 
     Returns:
@@ -531,7 +538,10 @@ def controller_step(gains, state, meas, scenario, dt):
     # 2. Kalman update, eq. (12): sensor rows are (surface p2, rod p1).
     p_arms = np.stack(np.broadcast_arrays(p2, p1), axis=-2)[..., :n_sens, :]
     p_arms = np.broadcast_to(p_arms, np.broadcast_shapes(p_arms.shape, f.shape))
-    p_hat, P = kalman_update(p_pred, P_pred, f, tau, p_arms, g["Q"], dt)
+    axis = None  # observation "robust": only the torque about k̂ (world), §2.8
+    if scenario.get("observation", "paper") == "robust":
+        axis = unit(_mv(R2, k_hat))
+    p_hat, P = kalman_update(p_pred, P_pred, f, tau, p_arms, g["Q"], dt, axis)
 
     # 3. References (0.1 Hz sinusoids).
     # ω_d at w_freq_ratio × the v_d frequency when both DOF run (§2.7).
@@ -680,13 +690,16 @@ def _constraint_wrenches(state, obj, config):
     fric_r = _f64(c["F_r"]) * np.tanh(s_r / _f64(c["eps_w"])) + _f64(c["b_r"]) * s_r
     tau_c = -_s(c["K_r"]) * delta_r - _s(c["D_r"]) * _mv(Pk, w_rel) - _s(fric_r) * k
 
-    # Wrist wrenches in the world, with the optional line-contact offset ℓ ρ.
+    # Wrist wrenches in the world, with the optional line-contact offset ℓ ρ:
+    # its couple ℓ ρ × f less the part about the free axis k.
     f2 = _mv(R2, f_e2)
     f1 = -f2
     off = _s(c["line_offset"]) * unit(p1 - x1)
+    k_w = _mv(R2, np.broadcast_to(k, x.shape))
+    couple = _mv(proj(k_w), np.cross(off, f2))
     tau_c_w = _mv(R2, tau_c)
-    tau2 = np.cross(x1 - p2, f2) + tau_c_w + np.cross(off, f2)
-    tau1 = np.cross(x1 - p1, f1) - tau_c_w + np.cross(off, f1)
+    tau2 = np.cross(x1 - p2, f2) + tau_c_w + couple
+    tau1 = np.cross(x1 - p1, f1) - tau_c_w - couple
     return np.stack([f2, f1], axis=-2), np.stack([tau2, tau1], axis=-2)
 
 

@@ -69,6 +69,7 @@ class TuneConfig:
     loop: str = "safe"  # scenarios.LOOPS; a run saved before loops existed used "paper"
     max_force: float | None = None  # force limit of the references [N] (ALGORITHM.md §2.6)
     physics: str = "default"  # physics.PHYSICS preset of the trials (ALGORITHM.md §3)
+    observation: str = "paper"  # scenarios.OBSERVATIONS model of the filter (ALGORITHM.md §2.8)
     robot: str | None = None  # robot MJCF of the mjx plant (None: the packaged robot)
     rod_site: str | None = None
     surface_site: str | None = None
@@ -80,11 +81,12 @@ class TuneConfig:
     def scenario_object(self):
         """The `Scenario` this run tunes on, with the loop and force limit; for
         ``scenario="all"`` the tuple of the paper's three (one mixed batch)."""
-        if self.scenario == ALL:
-            return tuple(
-                get_scenario(n).with_loop(self.loop, self.max_force) for n in ALL_SCENARIOS
-            )
-        return get_scenario(self.scenario).with_loop(self.loop, self.max_force)
+        names = ALL_SCENARIOS if self.scenario == ALL else (self.scenario,)
+        scs = tuple(
+            get_scenario(n).with_loop(self.loop, self.max_force).with_observation(self.observation)
+            for n in names
+        )
+        return scs if self.scenario == ALL else scs[0]
 
     def scenarios(self) -> tuple:
         """The scenarios of the run as a tuple (one, or the three of ``"all"``)."""

@@ -1,0 +1,55 @@
+"""Transmitted torque (docs/STUDIES.md §3): the observation models and the line contact."""
+
+import json
+
+import numpy as np
+import pytest
+
+from jaxident.cli import main as cli_main
+from jaxident.scenarios import ROTATIONAL, ScenarioData, axis_observation
+from jaxident.studies import transmitted
+from jaxident.types import paper_gains
+
+# Bounds from the 40-trial study (docs/STUDIES.md §3), with room for 8 trials:
+# the paper's shift at 2 cm is 1.0 mm there (5 % of ℓ; with a couple about the
+# free axis it was ℓ), robust's off-axis shift 0.24 of the paper's, its
+# off-axis error at no offset 0.47 of the paper's.
+_PAPER_SHIFT_MAX_FRACTION_OF_ELL = 0.1
+_PAPER_SHIFT_MIN_M = 2e-4
+_OFF_AXIS_SHIFT_RATIO = 0.35
+_OFF_AXIS_ERROR_RATIO = 0.75
+
+
+def test_unknown_observation_model_names_the_choices():
+    with pytest.raises(ValueError, match="choose from paper, robust"):
+        ROTATIONAL.with_observation("exact")
+    assert axis_observation(ROTATIONAL) is False
+    assert axis_observation(ROTATIONAL.with_observation("robust")) is True
+    data = ScenarioData.stack([ROTATIONAL, ROTATIONAL.with_observation("robust")], [1, 2])
+    np.testing.assert_array_equal(axis_observation(data), [False, True, True])
+
+
+def test_cli_refuses_an_unknown_observation_model(capsys):
+    with pytest.raises(SystemExit):
+        cli_main(["reproduce", "--observation", "exact"])
+    assert "invalid choice: 'exact'" in capsys.readouterr().err
+
+
+@pytest.mark.slow  # 4 runs × 8 rotational trials × 90 s on the analytic plant: ~1.5 min
+def test_robust_observation_ignores_the_transmitted_torque():
+    ell = 0.02
+    scenarios, _ = transmitted.study(
+        "analytic", paper_gains(), 8, 0, 90.0, (0.0, ell), scenarios=("rotational",)
+    )
+    paper, robust = scenarios["rotational"]["paper"], scenarios["rotational"]["robust"]
+    at = f"{ell:g}"
+    assert all(r["finite"] == 8 for m in (paper, robust) for r in m.values())
+    # The line contact passes no torque about the free axis: a small bias, not ℓ.
+    assert _PAPER_SHIFT_MIN_M < paper[at]["shift"] < _PAPER_SHIFT_MAX_FRACTION_OF_ELL * ell
+    assert robust[at]["shift_off_axis"] < _OFF_AXIS_SHIFT_RATIO * paper[at]["shift_off_axis"]
+    # The hinge's own reaction torque no longer pulls p̂_c off the axis.
+    off_axis = {m: r["0"]["pc_error_off_axis"] for m, r in (("paper", paper), ("robust", robust))}
+    assert off_axis["robust"] < _OFF_AXIS_ERROR_RATIO * off_axis["paper"], off_axis
+    # Along k robust observes nothing: p̂_c keeps (about) its prior there.
+    assert robust["0"]["pc_error_along_k"] > paper["0"]["pc_error_along_k"]
+    json.dumps(scenarios, allow_nan=False)
