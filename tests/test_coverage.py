@@ -77,3 +77,27 @@ def test_raw_covariance_over_covers_and_sigma_is_finite():
         assert at["raw"]["coverage"] == 1.0 and at["raw"]["median_nees"] < 0.3, at
         assert at["nis"]["median_nees"] > 100, at
         assert np.isfinite(at["sigma"]["median_nees"]), at
+
+
+# --observation robust at 16 trials, 10 s (100 trials: docs/STUDIES.md §4): Σ
+# covers 98 % (off the axis 97 %) against the paper model's 6 %.
+_ROBUST_MIN_COVERAGE = 0.9
+_ROBUST_MAX_MEDIAN_NEES = 3.0  # χ²₃ median 2.37, χ²₂ median 1.39 when calibrated
+_PAPER_MAX_COVERAGE = 0.5
+
+
+@pytest.mark.slow
+def test_sigma_is_calibrated_in_rotation_once_the_hinge_torque_is_ignored():
+    """In rotation the paper's rows read the hinge's reaction torque as a lever arm and
+    Σ covers almost no trial; with the torque-about-k̂ row only it covers them."""
+    at = {
+        obs: coverage.run(16, 0, 10.0, coverage.SIGMA0_M, obs, ("rotational",))["scenarios"][
+            "rotational"
+        ]["at_10s"]
+        for obs in ("paper", "robust")
+    }
+    assert at["paper"]["sigma"]["coverage"] <= _PAPER_MAX_COVERAGE, at["paper"]
+    for m in ("sigma", "sigma_off_axis"):
+        r = at["robust"][m]
+        assert r["coverage"] >= _ROBUST_MIN_COVERAGE, (m, r)
+        assert r["median_nees"] < _ROBUST_MAX_MEDIAN_NEES, (m, r)
