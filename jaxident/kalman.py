@@ -39,7 +39,9 @@ def observation_model(f: Array, tau: Array, p_s: Array) -> tuple[Array, Array]:
     return y.reshape(-1), (-skew(f)).reshape(-1, 3)
 
 
-def axis_observation(y: Array, C: Array, Q_blk: Array, k: Array) -> tuple[Array, Array, Array]:
+def axis_observation(
+    y: Array, C: Array, Q_blk: Array, k: Array, on=True
+) -> tuple[Array, Array, Array]:
     """Only the torque about the hinge axis k of each sensor's rows of (12).
 
     A hinge transmits no torque about its free axis k, whatever it transmits
@@ -54,9 +56,12 @@ def axis_observation(y: Array, C: Array, Q_blk: Array, k: Array) -> tuple[Array,
       y: (3S,), C: (3S, 3), Q_blk: (3S, 3S) from `observation_model` and
         blockdiag(Q, …).
       k: (3,) unit hinge axis (world frame), e.g. the estimate k̂.
+      on: a traced bool (one per trial in a mixed batch): False gives back
+        y, C and Q_blk exactly (the projector is I), so a batch that mixes
+        the two models runs one filter, not both.
     """
     S = y.shape[0] // 3
-    Pk = jnp.outer(k, k)
+    Pk = jnp.where(on, jnp.outer(k, k), jnp.eye(3, dtype=y.dtype))
     Pi = block_diag(*([Pk] * S))
     rest = jnp.eye(3 * S, dtype=y.dtype) - Pi
     q = jnp.sum(mm(Q_blk[:3, :3], k) * k)
@@ -94,7 +99,9 @@ def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
     return p_new, 0.5 * (P_new + P_new.T)
 
 
-def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None) -> tuple[Array, Array]:
+def filter_step(
+    p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None, axis_on=True
+) -> tuple[Array, Array]:
     """One control period of the joint-location filter (13).
 
     Args:
@@ -105,12 +112,14 @@ def filter_step(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None) -> tuple[Arr
       dt: control period.
       axis: None for the paper's observation (12); a (3,) unit hinge axis for
         the torque-free row only (`axis_observation`, ``--observation robust``).
+      axis_on: with ``axis``, whether to use it (a traced bool in mixed batches).
     """
-    _, p_pred, P_pred, y, C, Q_blk = filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis)
+    terms = filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis, axis_on)
+    _, p_pred, P_pred, y, C, Q_blk = terms
     return update(p_pred, P_pred, y, C, Q_blk, dt)
 
 
-def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None):
+def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None, axis_on=True):
     """What `filter_step` updates with: A, the prediction (p̂, P), y, C and blockdiag(Q, …).
 
     For evaluations that need the filter's gain (`gain(P_pred, C, Q_blk / dt)`).
@@ -120,7 +129,7 @@ def filter_terms(p_hat, P, p1, v1, f, tau, p_s, Q, R, dt, axis=None):
     y, C = observation_model(f, tau, p_s)
     Q_blk = block_diag(*([Q] * f.shape[0]))
     if axis is not None:
-        y, C, Q_blk = axis_observation(y, C, Q_blk, axis)
+        y, C, Q_blk = axis_observation(y, C, Q_blk, axis, axis_on)
     return A, p_pred, P_pred, y, C, Q_blk
 
 

@@ -307,3 +307,19 @@ def test_the_torque_about_k_is_free_of_transmitted_torque():
     about_k = np.abs(np.sum(residual * k, -1))
     assert np.all(np.linalg.norm(residual, axis=-1) > 1e-2)  # torque is transmitted
     assert np.all(about_k < 1e-9 * np.linalg.norm(tau, axis=-1)), about_k
+
+
+def test_axis_observation_switched_off_is_the_paper_model_exactly():
+    """In a batch mixing the models the flag selects the projector, not a second filter:
+    off, y, C and blockdiag(Q, …) come back bit for bit; on, as with the static axis."""
+    rng = np.random.default_rng(7)
+    f, tau, ps = (jnp.asarray(rng.normal(size=(2, 3))) for _ in range(3))
+    k = jnp.asarray([0.6, 0.0, 0.8])
+    y, C = kalman.observation_model(f, tau, ps)
+    Q_blk = jax.scipy.linalg.block_diag(*([jnp.diag(jnp.asarray([2.0, 3.0, 5.0]))] * 2))
+    off = jax.jit(kalman.axis_observation)(y, C, Q_blk, k, jnp.asarray(False))
+    for got, want in zip(off, (y, C, Q_blk), strict=True):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    on = jax.jit(kalman.axis_observation)(y, C, Q_blk, k, jnp.asarray(True))
+    for got, want in zip(on, kalman.axis_observation(y, C, Q_blk, k), strict=True):
+        np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=0, atol=1e-15)
