@@ -146,11 +146,17 @@ _REF_CASES = {
 _KNOWN_DISCREPANCY: dict[str, str] = {}
 
 
+# Cases run with the slow set only (the quick run stays under its 10 minutes).
+_SLOW_CASES = {"simultaneous_two_sensors_robust"}
+
+
 def _ref_case_params():
     for case in _REF_CASES:
         marks = ()
         if case in _KNOWN_DISCREPANCY:
             marks = pytest.mark.xfail(strict=True, reason=_KNOWN_DISCREPANCY[case])
+        elif case in _SLOW_CASES:
+            marks = pytest.mark.slow
         yield pytest.param(case, marks=marks, id=case)
 
 
