@@ -143,7 +143,9 @@ class ScenarioData(NamedTuple):
     max_force: jax.Array  # inf: no limit
     limit_width: jax.Array  # 0: no joint weighting
     w_freq_ratio: jax.Array
-    axis_observation: jax.Array  # bool: observation "robust"
+    # bool: observation "robust"; None where no trial uses it, so that a batch of
+    # the paper's model compiles exactly the paper's filter (no leaves: vmap skips it).
+    axis_observation: jax.Array | None
 
     @staticmethod
     def stack(scenarios: Sequence[Scenario], counts: Sequence[int]) -> ScenarioData:
@@ -169,10 +171,15 @@ class ScenarioData(NamedTuple):
                 np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
             ),
             w_freq_ratio=rep("w_freq_ratio", np.float32),
-            axis_observation=jnp.asarray(
+            axis_observation=_flags_or_none(
                 np.repeat([sc.observation == "robust" for sc in scenarios], counts)
             ),
         )
+
+
+def _flags_or_none(flags: np.ndarray):
+    """The per-trial flags as an array, or None if none is set."""
+    return jnp.asarray(flags) if flags.any() else None
 
 
 def select(flag, on_true, on_false):
@@ -190,7 +197,8 @@ def select(flag, on_true, on_false):
 def axis_observation(scenario):
     """Whether the filter observes only the torque about k̂ (a bool, or a per-trial array)."""
     if isinstance(scenario, ScenarioData):
-        return scenario.axis_observation
+        flags = scenario.axis_observation
+        return False if flags is None else flags
     return scenario.observation == "robust"
 
 

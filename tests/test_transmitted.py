@@ -27,6 +27,8 @@ def test_unknown_observation_model_names_the_choices():
     assert axis_observation(ROTATIONAL.with_observation("robust")) is True
     data = ScenarioData.stack([ROTATIONAL, ROTATIONAL.with_observation("robust")], [1, 2])
     np.testing.assert_array_equal(axis_observation(data), [False, True, True])
+    # A batch of the paper's model only runs the paper's filter, not a switched one.
+    assert axis_observation(ScenarioData.stack([ROTATIONAL, ROTATIONAL], [1, 2])) is False
 
 
 def test_cli_refuses_an_unknown_observation_model(capsys):

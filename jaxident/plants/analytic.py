@@ -178,8 +178,8 @@ class AnalyticPlant:
         # Line contact: f acts ℓ along the rod from the joint; the hinge is free
         # about k, so only the couple's part normal to k is transmitted (§3).
         couple = reject(mm(state.R2, k), jnp.cross(ph.line_offset * unit(state.p1 - x1), f2))
-        tau2 = jnp.cross(x1 - state.p2, f2) + couple + tau_c_w
-        tau1 = jnp.cross(x1 - state.p1, -f2) - couple - tau_c_w
+        tau2 = jnp.cross(x1 - state.p2, f2) + tau_c_w + couple
+        tau1 = jnp.cross(x1 - state.p1, -f2) - tau_c_w - couple
         return jnp.stack([f2, -f2]), jnp.stack([tau2, tau1])
 
     def measure(self, state: AnalyticState) -> Measurement:
