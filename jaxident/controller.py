@@ -81,13 +81,11 @@ def step(
         gains.R,
         dt,
     )
+    # A static False runs exactly the paper's filter; per-trial flags run one
+    # filter whose projector is I where they are off.
     robust = axis_observation(scenario)
-    if isinstance(robust, bool):  # static: the paper's runs compute exactly what they did
-        axis = unit(mm(meas.R2, state.k_hat_e2)) if robust else None
-        p_hat, P = kalman.filter_step(*filter_args, axis=axis)
-    else:  # per-trial flag: one filter, the projector I where it is off
-        axis = unit(mm(meas.R2, state.k_hat_e2))
-        p_hat, P = kalman.filter_step(*filter_args, axis=axis, axis_on=robust)
+    axis = None if robust is False else unit(mm(meas.R2, state.k_hat_e2))
+    p_hat, P = kalman.filter_step(*filter_args, axis=axis, axis_on=robust)
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
     # In runs of both DOF, ω_d may run at another frequency than v_d (§2.7).

@@ -39,6 +39,12 @@ def observation_model(f: Array, tau: Array, p_s: Array) -> tuple[Array, Array]:
     return y.reshape(-1), (-skew(f)).reshape(-1, 3)
 
 
+def axis_projector(k: Array, n_sensors: int, on=True) -> Array:
+    """blockdiag(k kᵀ, …) over the sensors' rows of (12), or I where ``on`` is False."""
+    Pk = jnp.where(on, jnp.outer(k, k), jnp.eye(3, dtype=k.dtype))
+    return block_diag(*([Pk] * n_sensors))
+
+
 def axis_observation(
     y: Array, C: Array, Q_blk: Array, k: Array, on=True
 ) -> tuple[Array, Array, Array]:
@@ -61,8 +67,7 @@ def axis_observation(
         the two models runs one filter, not both.
     """
     S = y.shape[0] // 3
-    Pk = jnp.where(on, jnp.outer(k, k), jnp.eye(3, dtype=y.dtype))
-    Pi = block_diag(*([Pk] * S))
+    Pi = axis_projector(k, S, on)
     rest = jnp.eye(3 * S, dtype=y.dtype) - Pi
     q = jnp.sum(mm(Q_blk[:3, :3], k) * k)
     return mm(Pi, y), mm(Pi, C), mm(mm(Pi, Q_blk), Pi) + q * rest

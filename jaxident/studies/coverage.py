@@ -105,7 +105,7 @@ def trial_nees(plant, gains, scenario, horizon_s: float, sigma0: float):
                 *[observation_noise(cs.p_hat - p_s[i], sig_f, sig_tau) for i in range(n_s)]
             )
             if axis is not None:  # the rows kept: one per sensor, the noise projected alike
-                Pi = jax.scipy.linalg.block_diag(*([jnp.outer(axis, axis)] * n_s))
+                Pi = kalman.axis_projector(axis, n_s)
                 q_true = Pi @ q_true @ Pi
             Sigma = kalman.error_covariance_step(
                 Sigma, A, K, C, q_true * dt, jnp.zeros((3, 3), z.dtype), dt
