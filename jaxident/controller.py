@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxident import adaptive, ects, kalman
+from jaxident import adaptive, ects, kalman, uncertainty
 from jaxident.geometry import safe_norm, smoothstep, unit
 from jaxident.scenarios import Scenario, axis_observation, both_dof, select
 from jaxident.smallmat import matmul as mm
@@ -19,17 +19,19 @@ Array = jax.Array
 
 
 def init(meas: Measurement, prior: EstimatorInit) -> CtrlState:
-    """Initial controller state: p̂_c = p_e2 and P = I₃ (Sec. V)."""
+    """Initial controller state: p̂_c = p_e2 and P = I₃ (Sec. V); the priors of §2.9."""
     dtype = meas.p2.dtype
     z = jnp.zeros(3, dtype)
+    t_hat, k_hat = prior.t_hat_e2.astype(dtype), prior.k_hat_e2.astype(dtype)
     return CtrlState(
         p_hat=meas.p2,
         P=jnp.eye(3, dtype=dtype),
-        t_hat_e2=prior.t_hat_e2.astype(dtype),
-        k_hat_e2=prior.k_hat_e2.astype(dtype),
+        t_hat_e2=t_hat,
+        k_hat_e2=k_hat,
         int_f_e2=z,
         int_tau_e2=z,
         time=jnp.zeros((), dtype),
+        unc=uncertainty.init(prior.pc_std0, prior.angle_bound0, prior.sensor_std, t_hat, k_hat),
     )
 
 
@@ -69,23 +71,30 @@ def step(
       The new state and q̇, shape (n,).
     """
     # Joint location, eqs. (12)-(13); "robust": only the torque about k̂ (§2.8).
-    filter_args = (
+    # A static False runs exactly the paper's filter; per-trial flags run one
+    # filter whose projector is I where they are off.
+    p_s = sensor_positions(meas)
+    robust = axis_observation(scenario)
+    axis = None if robust is False else unit(mm(meas.R2, state.k_hat_e2))
+    A, p_pred, P_pred, y, C, Q_blk = kalman.filter_terms(
         state.p_hat,
         state.P,
         meas.p1,
         meas.v1,
         meas.f,
         meas.tau,
-        sensor_positions(meas),
+        p_s,
         gains.Q,
         gains.R,
         dt,
+        axis,
+        robust,
     )
-    # A static False runs exactly the paper's filter; per-trial flags run one
-    # filter whose projector is I where they are off.
-    robust = axis_observation(scenario)
-    axis = None if robust is False else unit(mm(meas.R2, state.k_hat_e2))
-    p_hat, P = kalman.filter_step(*filter_args, axis=axis, axis_on=robust)
+    p_hat, P, K = kalman.update(p_pred, P_pred, y, C, Q_blk, dt, return_gain=True)
+    # Its error covariance as run (§2.9): the region the controller reports.
+    Sigma = uncertainty.pc_covariance_step(
+        state.unc.Sigma, A, K, C, state.p_hat, p_s, state.unc.sensor_std, dt, axis, robust
+    )
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
     # In runs of both DOF, ω_d may run at another frequency than v_d (§2.7).
@@ -168,5 +177,18 @@ def step(
         null_eps=scenario.null_eps,
         limit_width=scenario.limit_width,
     )
-    new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, state.time + dt)
+    # Marks for the bounds on θ_t, θ_k at the end of each excitation period (§2.9).
+    period = uncertainty.excitation_period(scenario.freq_hz, both)
+    now, half = state.time + dt, 0.5 * dt  # a period ends when the new time crosses k·T
+    period_end = (now > half) & (
+        jnp.floor((now + half) / period) > jnp.floor((now - half) / period)
+    )
+    unc = uncertainty.mark_step(state.unc._replace(Sigma=Sigma), new_t, new_k, now, period_end)
+    new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, state.time + dt, unc)
     return new_state, qdot
+
+
+def angle_bounds(state: CtrlState, scenario: Scenario) -> Array:
+    """The controller's 95 % bounds on θ_t, θ_k at ``state.time``, shape (2,) (§2.9)."""
+    period = uncertainty.excitation_period(scenario.freq_hz, both_dof(scenario))
+    return uncertainty.angle_bound(state.unc, state.time, period)

@@ -56,6 +56,13 @@ def angle(a: Array, b: Array) -> Array:
     return jnp.arctan2(safe_norm(jnp.cross(a, b)), jnp.sum(a * b, -1))
 
 
+def plane_basis(k: Array) -> Array:
+    """Two orthonormal columns spanning the plane normal to the unit vector k, shape (3, 2)."""
+    e = jnp.eye(3, dtype=k.dtype)
+    u = unit(jnp.cross(k, jnp.where(jnp.abs(k[0]) < 0.9, e[0], e[1])))
+    return jnp.stack([u, jnp.cross(k, u)], axis=1)
+
+
 def smoothstep(x: Array) -> Array:
     """x²(3 − 2x) of x clipped to [0, 1]: 0 → 1 with zero slope at both ends."""
     x = jnp.clip(x, 0.0, 1.0)

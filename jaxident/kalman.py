@@ -90,18 +90,20 @@ def gain(P_pred: Array, C: Array, Qd: Array) -> Array:
     return smallmat.spd_solve(mm(CP, C.T) + Qd, CP).T
 
 
-def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt):
+def update(p_pred: Array, P_pred: Array, y: Array, C: Array, Q_blk: Array, dt, return_gain=False):
     """Correct with y = C p over dt: the innovation term K (y − C p̂) of eq. (13).
 
     The continuous gain K = P Cᵀ Q⁻¹ integrated over dt is the discrete
     Kalman gain with observation covariance Q/dt; the Joseph form keeps P SPD.
+    Returns (p̂, P), and K too if ``return_gain``.
     """
     Qd = Q_blk / dt
     K = gain(P_pred, C, Qd)
     p_new = p_pred + mm(K, y - mm(C, p_pred))
     IKC = jnp.eye(3, dtype=P_pred.dtype) - mm(K, C)
     P_new = mm(mm(IKC, P_pred), IKC.T) + mm(mm(K, Qd), K.T)
-    return p_new, 0.5 * (P_new + P_new.T)
+    P_new = 0.5 * (P_new + P_new.T)
+    return (p_new, P_new, K) if return_gain else (p_new, P_new)
 
 
 def filter_step(

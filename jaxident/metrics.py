@@ -5,7 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxident.geometry import angle, proj, safe_norm, unit
+from jaxident.geometry import angle, plane_basis, proj, safe_norm, unit
 from jaxident.types import CtrlState, Measurement, Truth
 
 Array = jax.Array
@@ -15,11 +15,16 @@ def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array
     """θ_t = ∠(t, t̂), θ_k = ∠(k, k̂), ‖p_c − p̂_c‖, its part off the axis k (Sec. V-A)
     and p_c − p̂_c along the joint's axes (t made normal to k, k × t, k) and in the rod
     frame {h_e1} (where p_c is fixed and the filter's prediction (4) keeps p̂_c fixed:
-    only the filter's updates change it there)."""
+    only the filter's updates change it there); and the error's NEES under the
+    covariance Σ the controller reports (docs/ALGORITHM.md §2.9), in 3-D and in
+    the plane normal to k̂ (the part of p̂_c the motion depends on)."""
     t_hat = meas.R2 @ state.t_hat_e2
     k_hat = meas.R2 @ state.k_hat_e2
     e = truth.p_c - state.p_hat
     u = unit(proj(truth.k) @ truth.t)
+    Sigma = state.unc.Sigma
+    B = plane_basis(k_hat)
+    e2 = B.T @ e
     return dict(
         theta_t=angle(truth.t, t_hat),
         theta_k=angle(truth.k, k_hat),
@@ -29,6 +34,8 @@ def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array
         pc_error_e1=meas.R1.T @ e,
         t_hat=t_hat,
         k_hat=k_hat,
+        pc_nees=e @ jnp.linalg.solve(Sigma, e),
+        pc_nees_perp=e2 @ jnp.linalg.solve(B.T @ Sigma @ B, e2),
     )
 
 

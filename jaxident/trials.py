@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxident import physics as _physics
+from jaxident import uncertainty
 from jaxident.geometry import rotate_towards, so3_exp, unit
 from jaxident.physics import PhysicsRanges
 from jaxident.scenarios import select
@@ -143,6 +144,9 @@ def sample_trial(
     init = EstimatorInit(
         t_hat_e2=tilt(ks[11], t, estimate_t),
         k_hat_e2=tilt(jax.random.fold_in(ks[11], 1), k, estimate_k),
+        pc_std0=jnp.asarray(uncertainty.PC_STD0_M, dtype),
+        angle_bound0=jnp.asarray(uncertainty.ANGLE_BOUND0, dtype),
+        sensor_std=jnp.asarray(uncertainty.SENSOR_STD, dtype),
     )
     # A key of its own (not one more split), so every other field stays as it was.
     bounds = ranges.physics if physics_bounds is None else physics_bounds

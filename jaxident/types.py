@@ -77,6 +77,11 @@ class EstimatorInit(NamedTuple):
 
     t_hat_e2: Array  # shape=(3,), unit initial estimate of t in {h_e2}
     k_hat_e2: Array  # shape=(3,), unit initial estimate of k in {h_e2}
+    pc_std0: Array  # shape=(), prior std per axis of p̂_c = p_e2 [m] (docs/ALGORITHM.md §2.9)
+    angle_bound0: Array  # shape=(), prior 95 % bound on the initial θ_t and θ_k [rad]
+    sensor_std: (
+        Array  # shape=(2,), the sensor's datasheet noise per sample: force [N], torque [N m]
+    )
 
 
 class TrialParams(NamedTuple):
@@ -116,6 +121,17 @@ class Measurement(NamedTuple):
     tau: Array  # shape=(S, 3), torques at the sensors (row 0: surface arm)
 
 
+class Uncertainty(NamedTuple):
+    """The controller's account of its own errors (part of `CtrlState`, `jaxident.uncertainty`)."""
+
+    Sigma: Array  # shape=(3, 3), covariance of p_c − p̂_c for the filter as run [m²]
+    marks: Array  # shape=(3, 2, 3), t̂ and k̂ in {h_e2} at the last three period ends (oldest first)
+    periods: Array  # shape=(), excitation periods completed
+    mark_time: Array  # shape=(), when the last period ended [s]
+    sensor_std: Array  # shape=(2,), datasheet noise per sample: force [N], torque [N m]
+    angle_bound0: Array  # shape=(), the prior bound [rad]
+
+
 class CtrlState(NamedTuple):
     """Estimator and PI-loop state of the controller."""
 
@@ -126,6 +142,7 @@ class CtrlState(NamedTuple):
     int_f_e2: Array  # shape=(3,), ∫ P̄(t̂) f̃ dτ of eq. (15)
     int_tau_e2: Array  # shape=(3,), ∫ P̄(k̂) τ̃ dτ of eq. (17)
     time: Array  # shape=(), seconds since the start of the trial
+    unc: Uncertainty  # the region of p̂_c and the bounds on t̂, k̂ (docs/ALGORITHM.md §2.9)
 
 
 class Truth(NamedTuple):
@@ -154,3 +171,9 @@ class Trace(NamedTuple):
     force_peak: Array  # shape=(), max ‖f‖ over the samples since the last record
     qdot_peak: Array  # shape=(), max ‖q̇‖_∞ over the samples since the last record
     limit_margin: Array  # shape=(), min of metrics.limit_margin since the last record
+    pc_cov: Array  # shape=(3, 3), Σ: the covariance the controller reports for p_c − p̂_c [m²]
+    pc_radius: Array  # shape=(), largest semi-axis of Σ's 95 % ellipsoid [m]
+    pc_nees: Array  # shape=(), (p_c − p̂_c)ᵀ Σ⁻¹ (p_c − p̂_c): inside the region if ≤ χ²₃(0.95)
+    pc_nees_perp: Array  # shape=(), the same in the plane normal to k̂: inside if ≤ χ²₂(0.95)
+    theta_t_bound: Array  # shape=(), the controller's 95 % bound on θ_t [rad]
+    theta_k_bound: Array  # shape=(), the controller's 95 % bound on θ_k [rad]

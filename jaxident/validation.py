@@ -148,7 +148,8 @@ def check_trials(trials: TrialParams) -> None:
     key (n, 2)); everything finite; t_e2, k_e2, t_hat_e2, k_hat_e2 unit
     vectors within ``UNIT_TOL``; t and k not collinear (Remark 2); the
     initial estimate errors ∠(t, t̂) and ∠(k, k̂) below π/2 (the convergence
-    condition of Sec. IV-C); R_e2 and R_e1 rotations; every physics field
+    condition of Sec. IV-C); the priors pc_std0 and sensor_std positive,
+    angle_bound0 in (0, π]; R_e2 and R_e1 rotations; every physics field
     (n,), finite, >= 0 (the stiffnesses > 0). Messages name the trial
     indices that fail.
     """
@@ -162,6 +163,9 @@ def check_trials(trials: TrialParams) -> None:
         "obj.k_e2": (trials.obj.k_e2, (3,)),
         "init.t_hat_e2": (trials.init.t_hat_e2, (3,)),
         "init.k_hat_e2": (trials.init.k_hat_e2, (3,)),
+        "init.pc_std0": (trials.init.pc_std0, ()),
+        "init.angle_bound0": (trials.init.angle_bound0, ()),
+        "init.sensor_std": (trials.init.sensor_std, (2,)),
         "sensor_bias": (trials.sensor_bias, (2, 6)),
     }
     key_shape = np.shape(trials.key)
@@ -207,6 +211,22 @@ def check_trials(trials: TrialParams) -> None:
             raise ValueError(f"trials.{name} must be finite; trials {_indices(bad)} are not")
     for name in ("obj.t_e2", "obj.k_e2", "init.t_hat_e2", "init.k_hat_e2"):
         _check_unit(f"trials.{name}", vals[name])
+    # The controller's priors and datasheet (docs/ALGORITHM.md §2.9).
+    for name, what in (
+        ("init.pc_std0", "a positive length in m"),
+        ("init.sensor_std", "positive noise levels (force in N, torque in N m)"),
+    ):
+        v = vals[name].reshape(n, -1)
+        bad = ~np.all(np.isfinite(v) & (v > 0), axis=-1)
+        if np.any(bad):
+            raise ValueError(f"trials.{name} must be {what}; trials {_indices(bad)} are not")
+    b0 = vals["init.angle_bound0"]
+    bad = ~(np.isfinite(b0) & (b0 > 0) & (b0 <= math.pi))
+    if np.any(bad):
+        raise ValueError(
+            f"trials.init.angle_bound0 must be an angle in (0, π] rad; trials {_indices(bad)} "
+            "are not"
+        )
     _check_rotation("trials.R_e2", vals["R_e2"])
     _check_rotation("trials.R_e1", vals["R_e1"])
 

@@ -18,7 +18,7 @@ import pytest
 from jaxident import adaptive, controller, ects, geometry, kalman, kinematics
 from jaxident.scenarios import SIMULTANEOUS, Scenario
 from jaxident.testing import numpy_ref as nr
-from jaxident.types import CtrlState, Gains, Measurement, paper_gains
+from jaxident.types import CtrlState, Gains, Measurement, Uncertainty, paper_gains
 
 pytestmark = pytest.mark.usefixtures("x64")
 
@@ -363,6 +363,9 @@ def _random_step_inputs(rng, S, n_joints=14):
         f=rng.normal(size=(B, S, 3)) * 2.0,
         tau=rng.normal(size=(B, S, 3)) * 0.3,
     )
+    # Some of the batch sits on the end of an excitation period (10 s multiples).
+    time = np.where(np.arange(B) % 2 == 0, rng.integers(1, 3, size=B) * 10.0 - 1e-3, 0.0)
+    time = np.where(time > 0, time, rng.uniform(0.0, 20.0, size=B))
     state = CtrlState(
         p_hat=rng.normal(size=(B, 3)) * 0.3,
         P=_spd(rng),
@@ -370,7 +373,15 @@ def _random_step_inputs(rng, S, n_joints=14):
         k_hat_e2=_unit(rng, B),
         int_f_e2=rng.normal(size=(B, 3)),
         int_tau_e2=rng.normal(size=(B, 3)) * 0.1,
-        time=rng.uniform(0.0, 20.0, size=B),
+        time=time,
+        unc=Uncertainty(
+            Sigma=_spd(rng) * 1e-3,
+            marks=_unit(rng, 6 * B).reshape(B, 3, 2, 3),
+            periods=rng.integers(0, 4, size=B).astype(float),
+            mark_time=time - rng.uniform(0.0, 5.0, size=B),
+            sensor_std=np.tile([0.3, 0.02], (B, 1)) * rng.uniform(0.5, 2.0, size=(B, 1)),
+            angle_bound0=np.full(B, 0.5),
+        ),
     )
     return state, meas
 
@@ -403,12 +414,18 @@ def test_controller_step(seed, scenario, n_sensors, loop):
     new, qdot = jax.jit(jax.vmap(lambda s, m: controller.step(gains, s, m, scenario, dt)))(
         state, meas
     )
+    ref_state = {**state._asdict(), "unc": state.unc._asdict()}
     ref_new, ref_qdot = nr.controller_step(
-        _gains_dict(gains), state._asdict(), meas._asdict(), _scenario_dict(scenario), dt
+        _gains_dict(gains), ref_state, meas._asdict(), _scenario_dict(scenario), dt
     )
     _close(qdot, ref_qdot, _TOL_LINALG, "q̇")
     for name in CtrlState._fields:
-        _close(getattr(new, name), ref_new[name], _TOL_LINALG, f"CtrlState.{name}")
+        if name != "unc":
+            _close(getattr(new, name), ref_new[name], _TOL_LINALG, f"CtrlState.{name}")
+    for name in Uncertainty._fields:
+        _close(getattr(new.unc, name), ref_new["unc"][name], _TOL_LINALG, f"unc.{name}")
+    ends = np.asarray(new.unc.periods) > state.unc.periods
+    assert 0 < ends.sum() < B  # both branches of the period end are exercised
     # What is not commanded is not adapted.
     if not scenario.translate:  # (the robust loop's force loop never adapts t̂)
         assert np.array_equal(np.asarray(new.t_hat_e2), state.t_hat_e2)

@@ -34,7 +34,7 @@ LAYERS = {
         "progress",
         "presets",
     ],
-    1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials"],
+    1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials", "uncertainty"],
     2: ["controller", "plants", "metrics", "models"],
     3: ["rollout"],
     4: ["runner", "report", "gains_io", "alpha_study", "tuning", "study", "replay", ""],

@@ -50,6 +50,12 @@ def _trace(margins):
         force_peak=z,
         qdot_peak=z,
         limit_margin=margins,
+        pc_cov=np.tile(np.eye(3), (n, s, 1, 1)),
+        pc_radius=z,
+        pc_nees=z,
+        pc_nees_perp=z,
+        theta_t_bound=z,
+        theta_k_bound=z,
     )
 
 

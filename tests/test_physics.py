@@ -4,7 +4,12 @@
   became per-trial data: the fixture ``tests/data/default_physics.json``
   holds the final θ_t, θ_k, pc_error and force_peak of a short fixed
   workload (`_workload`), written by ``python tests/test_physics.py`` on
-  that code (commit 08482e3, when the values were plant constants).
+  that code (commit 08482e3, when the values were plant constants). The
+  MJX plant is checked in float64 (``mjx_float64``, written on commit
+  70b3faf, whose float32 values were still 08482e3's bit for bit): its
+  0.3 s force peak in float32 moves by 0.2 % with any change to how XLA
+  fuses the controller (float32 and float64 differ there by 6–9 %: the
+  weld's first impulse amplifies rounding), which is no physics change.
 - ``wide`` draws cover their ranges and differ per trial; default draws are
   the constants exactly; the other fields of a trial do not depend on them.
 - vmap: trial i in a batch of mixed physics is trial i run with its physics
@@ -43,7 +48,11 @@ def _final(trace) -> dict:
 
 def _workload(plant_name: str) -> dict:
     """The fixed workload: on the analytic plant 4 trials of each scenario for 3 s,
-    on the MJX plant 2 simultaneous trials for 0.3 s; paper gains, seed 0."""
+    on the MJX plant 2 simultaneous trials for 0.3 s; paper gains, seed 0.
+    ``mjx_float64``: the MJX workload with 64-bit floats."""
+    if plant_name == "mjx_float64":
+        with jax.enable_x64(True):
+            return _workload("mjx")
     plant, ranges = make_plant(plant_name)
     gains = ji.paper_gains()
     if plant_name == "analytic":
@@ -63,7 +72,7 @@ def _workload(plant_name: str) -> dict:
 
 # Measured: both plants reproduce the fixture bit for bit on x86-64 CPU; the
 # tolerances allow for another CPU (other SIMD widths, other FMA use).
-_TOL = {"analytic": 1e-6, "mjx": 1e-5}
+_TOL = {"analytic": 1e-6, "mjx_float64": 1e-9}
 
 
 def _check_fixture(name: str) -> None:
@@ -84,7 +93,7 @@ def test_default_physics_reproduces_the_analytic_fixture():
 
 @pytest.mark.slow  # the MJX rollout compiles for ~3 min on 2 cores
 def test_default_physics_reproduces_the_mjx_fixture():
-    _check_fixture("mjx")
+    _check_fixture("mjx_float64")
 
 
 # --- (b) draws ---------------------------------------------------------------
@@ -358,7 +367,7 @@ def test_settings_record_the_physics(tmp_path):
 
 
 if __name__ == "__main__":  # write the fixture (on the code it pins)
-    which = sys.argv[1:] or ["analytic", "mjx"]
+    which = sys.argv[1:] or ["analytic", "mjx_float64"]
     data = json.loads(FIXTURE.read_text()) if FIXTURE.exists() else {}
     for name in which:
         data[name] = _workload(name)

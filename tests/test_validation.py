@@ -142,6 +142,23 @@ def test_initial_estimate_errors_below_half_pi(trials):
         validation.check_trials(_with(trials, init__k_hat_e2=k_hat))
 
 
+@pytest.mark.parametrize(
+    "field, value, match",
+    [
+        ("init__pc_std0", 0.0, r"init.pc_std0 must be a positive length"),
+        ("init__pc_std0", np.nan, r"init.pc_std0 must be a positive length"),
+        ("init__sensor_std", [-0.3, 0.02], r"init.sensor_std must be positive noise levels"),
+        ("init__angle_bound0", 4.0, r"init.angle_bound0 must be an angle in \(0, π\]"),
+        ("init__angle_bound0", 0.0, r"init.angle_bound0 must be an angle"),
+    ],
+)
+def test_priors_and_datasheet_are_checked(trials, field, value, match):
+    bad = np.array(getattr(trials.init, field.split("__")[1]))
+    bad[2] = value
+    with pytest.raises(ValueError, match=match + r".*trials 2 "):
+        validation.check_trials(_with(trials, **{field: bad}))
+
+
 def test_rotations_must_be_orthonormal(trials):
     R = np.array(trials.R_e2)
     R[1] *= 1.01

@@ -35,6 +35,9 @@ __all__ = [
     "joint_limit_gradient",
     "kalman_predict",
     "kalman_update",
+    "pc_covariance_step",
+    "mark_step",
+    "angle_bound",
     "riccati_rhs",
     "rodrigues",
     "backlash",
@@ -368,7 +371,7 @@ def _block_diag_Q(Q, S):
     return np.kron(np.eye(S), np.ones((3, 3))) * np.tile(Q, (S, S))
 
 
-def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt, axis=None):
+def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt, axis=None, return_gain=False):
     """Kalman update with the observation (12), ALGORITHM.md §2 step 2.
 
     y_s = τ_s − S(f_s) p_s, C_s = −S(f_s), stacked over sensors; discrete
@@ -384,7 +387,7 @@ def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt, axis=None):
         dt: time step.
 
     Returns:
-        (p_hat, P) updated.
+        (p_hat, P) updated; with ``return_gain`` also (K, C) of the update.
     """
     p_pred, P_pred = _f64(p_pred), _f64(P_pred)
     y, C = _stack_observation(f, tau, p_sensors)
@@ -405,7 +408,70 @@ def kalman_update(p_pred, P_pred, f, tau, p_sensors, Q, dt, axis=None):
     IKC = np.eye(3) - K @ C
     P_new = IKC @ P_pred @ _T(IKC) + K @ Qd @ _T(K)
     P_new = 0.5 * (P_new + _T(P_new))
+    if return_gain:
+        return p_new, P_new, K, C
     return p_new, P_new
+
+
+def pc_covariance_step(Sigma, w1, K, C, p_hat, p_sensors, sensor_std, dt, axis=None):
+    """Σ of p_c − p̂_c one period on for the filter as run, ALGORITHM.md §2.9.
+
+    e ← (I − K C) Φ e − K n with Φ = I + dt S(ω1) and n the residual noise of
+    the rows used: per sensor n_τ + S(r̂) n_f (r̂ = p̂ − p_s), covariance
+    σ_τ² I + σ_f² S(r̂) S(r̂)ᵀ; with ``axis`` one row kᵀ(…) per sensor.
+    """
+    Sigma, K, C = _f64(Sigma), _f64(K), _f64(C)
+    sf, st = _f64(sensor_std)[..., 0], _f64(sensor_std)[..., 1]
+    r = _f64(p_hat)[..., None, :] - _f64(p_sensors)  # (..., S, 3)
+    Sr = skew(r)
+    N_s = st[..., None, None, None] ** 2 * np.eye(3) + sf[..., None, None, None] ** 2 * (
+        Sr @ _T(Sr)
+    )  # (..., S, 3, 3)
+    if axis is not None:
+        k = _f64(axis)
+        N = np.einsum("...i,...sij,...j->...s", k, N_s, k)[..., None] * np.eye(N_s.shape[-3])
+    else:
+        S = N_s.shape[-3]
+        zero = np.zeros_like(N_s[..., 0, :, :])
+        N = _blocks([[N_s[..., i, :, :] if i == j else zero for j in range(S)] for i in range(S)])
+    Phi = np.eye(3) + dt * skew(_f64(w1))
+    IKC = np.eye(3) - K @ C
+    out = IKC @ Phi @ Sigma @ _T(Phi) @ _T(IKC) + K @ N @ _T(K)
+    return 0.5 * (out + _T(out))
+
+
+# The bound's margin and the step ratio that counts as not converging (§2.9).
+_TAIL_FACTOR = 1.5
+_RATIO_MAX = 0.9
+
+
+def mark_step(unc, t_new, k_new, time, period_end):
+    """Shift t̂, k̂ into the last three period-end marks where a period ends, §2.9.
+
+    ``unc``: dict with marks (..., 3, 2, 3), periods, mark_time; returns it updated.
+    """
+    u = {k: _f64(v).copy() for k, v in unc.items()}
+    now = np.stack(np.broadcast_arrays(_f64(t_new), _f64(k_new)), axis=-2)
+    end = np.asarray(period_end, bool)
+    shifted = np.concatenate([u["marks"][..., 1:, :, :], now[..., None, :, :]], axis=-3)
+    u["marks"] = np.where(end[..., None, None, None], shifted, u["marks"])
+    u["mark_time"] = np.where(end, time, u["mark_time"])
+    u["periods"] = np.where(end, u["periods"] + 1.0, u["periods"])
+    return u
+
+
+def angle_bound(unc, time, period, factor=_TAIL_FACTOR, ratio_max=_RATIO_MAX):
+    """The 95 % bounds (..., 2) on θ_t, θ_k by the geometric tail of the last two steps, §2.9."""
+    marks = _f64(unc["marks"])
+    older, old, newer = marks[..., 0, :, :], marks[..., 1, :, :], marks[..., 2, :, :]
+    d1, d0 = angle(newer, old), angle(old, older)
+    r = np.where(d0 > 1e-7, d1 / np.where(d0 > 1e-7, d0, 1.0), 0.0)
+    informed = (_f64(unc["periods"])[..., None] >= 2.0) & (r < ratio_max)
+    r = np.minimum(r, ratio_max)
+    since = (_f64(time) - _f64(unc["mark_time"]))[..., None] / period
+    path = factor * d1 * r / (1.0 - r) * r**since
+    b0 = _f64(unc["angle_bound0"])[..., None]
+    return np.where(informed, np.minimum(path, b0), b0)
 
 
 def riccati_rhs(P, A, C, Q_blk, R):
@@ -541,7 +607,14 @@ def controller_step(gains, state, meas, scenario, dt):
     axis = None  # observation "robust": only the torque about k̂ (world), §2.8
     if scenario.get("observation", "paper") == "robust":
         axis = unit(_mv(R2, k_hat))
-    p_hat, P = kalman_update(p_pred, P_pred, f, tau, p_arms, g["Q"], dt, axis)
+    p_hat, P, K, C = kalman_update(
+        p_pred, P_pred, f, tau, p_arms, g["Q"], dt, axis, return_gain=True
+    )
+    unc = state.get("unc")
+    if unc is not None:  # the controller's uncertainty (§2.9)
+        Sigma = pc_covariance_step(
+            unc["Sigma"], v1[..., 3:], K, C, state["p_hat"], p_arms, unc["sensor_std"], dt, axis
+        )
 
     # 3. References (0.1 Hz sinusoids).
     # ω_d at w_freq_ratio × the v_d frequency when both DOF run (§2.7).
@@ -613,6 +686,13 @@ def controller_step(gains, state, meas, scenario, dt):
         "int_tau_e2": np.broadcast_to(int_tau, p_hat.shape).copy(),
         "time": time + dt,
     }
+    if unc is not None:
+        period = (1.0 if translate and rotate else 0.5) / float(scenario["freq_hz"])
+        half = 0.5 * dt
+        now = time + dt
+        end = (now > half) & (np.floor((now + half) / period) > np.floor((now - half) / period))
+        new_unc = mark_step({**unc, "Sigma": Sigma}, t_new, k_new, time + dt, end)
+        new_state["unc"] = {**new_unc, "Sigma": Sigma}
     return new_state, qdot
 
 
