@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from jaxident import runner, study
+from jaxident import runner, stats, study
 from jaxident.rollout import Horizon
 
 
@@ -107,11 +107,19 @@ def plot_trial(path: Path, scenario, tr: dict, title: str = "") -> None:
         ax[0, 0].plot(t, tr["t_hat"][:, i], label=f"t̂_{c}", color=f"C{i}")
         ax[0, 0].plot(t, tr["k_hat"][:, i], label=f"k̂_{c}", color=f"C{i}", ls="--")
         ax[0, 1].plot(t, tr["p_hat"][:, i], label=f"p̂_c,{c}", color=f"C{i}")
+        if "pc_cov" in tr:  # the controller's 95 % interval per axis (§2.9)
+            half = 1.96 * np.sqrt(np.maximum(tr["pc_cov"][:, i, i], 0.0))
+            lo, hi = tr["p_hat"][:, i] - half, tr["p_hat"][:, i] + half
+            ax[0, 1].fill_between(t, lo, hi, color=f"C{i}", alpha=0.15, lw=0)
     ax[0, 0].set_ylabel("t̂ (—), k̂ (--), world")
-    ax[0, 1].set_ylabel("p̂_c [m]")
-    for q, label in (("theta_t", "θ_t [rad]"), ("theta_k", "θ_k [rad]"), ("pc_error", "‖p̃_c‖ [m]")):
-        ax[1, 0].semilogy(t, np.maximum(tr[q], 1e-9), label=label)
-    ax[1, 0].set_ylabel("errors")
+    ax[0, 1].set_ylabel("p̂_c [m], 95 % per axis")
+    errors = (("theta_t", "θ_t [rad]"), ("theta_k", "θ_k [rad]"), ("pc_error", "‖p̃_c‖ [m]"))
+    for i, (q, label) in enumerate(errors):
+        ax[1, 0].semilogy(t, np.maximum(tr[q], 1e-9), label=label, color=f"C{i}")
+        b = stats.BOUND_OF[q]
+        if b in tr:  # the controller's own 95 % bound, dotted
+            ax[1, 0].semilogy(t, np.maximum(tr[b], 1e-9), color=f"C{i}", ls=":", lw=0.9)
+    ax[1, 0].set_ylabel("errors; 95 % bounds dotted")
     f, tau = tr["f"], tr["tau"]
     for s in range(f.shape[1]):
         ax[1, 1].plot(t, np.linalg.norm(f[:, s], axis=-1), label=f"‖f‖ sensor {s}")

@@ -227,6 +227,11 @@ def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
     ax.plot(t, np.nanmean(y, 0), color="C3", lw=0.8, ls="--", label="mean")
 
 
+def plot_bound(ax, t: np.ndarray, bound: np.ndarray) -> None:
+    """The median over trials of the controller's 95 % bound on an error (§2.9), dotted."""
+    ax.plot(t, np.nanmedian(bound, 0), color="C0", lw=1.0, ls=":", label="95 % bound (median)")
+
+
 def plot_cdf(path: Path, finals: dict[str, dict[str, np.ndarray]], at_s: float) -> None:
     """Empirical CDF of each error at ``at_s`` seconds, one line per scenario.
 
@@ -279,14 +284,15 @@ def plot_scenario(path: Path, scenario: Scenario, trace: Trace, finite: np.ndarr
             ax.plot(t, y.T, color="0.7", lw=0.6)
             if y.shape[0]:
                 ax.plot(t, y.mean(0), color="k", lw=1.5)
+        if y.shape[0]:
+            plot_bound(ax, t, np.asarray(getattr(trace, stats.BOUND_OF[field]))[finite])
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     title = scenario.name.replace("_", " ")
     what = "5–95 % band, median (black), mean (red)" if n > BAND_ABOVE else "gray, mean (black)"
     axes[0].set_title(f"{title}: {n} trials ({what})")
-    if n > BAND_ABOVE:
-        axes[0].legend(fontsize=7)
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -8,7 +8,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from jaxident import controller, metrics
+from jaxident import controller, metrics, uncertainty
 from jaxident.scenarios import Scenario, select
 from jaxident.types import Gains, Trace, TrialParams
 from jaxident.validation import check_rates
@@ -135,6 +135,7 @@ def period_body(plant: Any, gains: Gains, scenario: Scenario, horizon: Horizon, 
         truth = plant.truth(ps)
         shown = select(scenario.oracle_pc, lambda: cs._replace(p_hat=truth.p_c), lambda: cs)
         err = metrics.errors(truth, shown, meas)
+        bounds = controller.angle_bounds(shown, scenario)
         carry, (f_peak, qd_peak, margin) = jax.lax.scan(
             control_step, carry, None, length=per, unroll=horizon.unroll
         )
@@ -154,6 +155,12 @@ def period_body(plant: Any, gains: Gains, scenario: Scenario, horizon: Horizon, 
             force_peak=jnp.max(f_peak),
             qdot_peak=jnp.max(qd_peak),
             limit_margin=jnp.min(margin),
+            pc_cov=shown.unc.Sigma,
+            pc_radius=uncertainty.region_radius(shown.unc.Sigma),
+            pc_nees=err["pc_nees"],
+            pc_nees_perp=err["pc_nees_perp"],
+            theta_t_bound=bounds[0],
+            theta_k_bound=bounds[1],
         )
         return carry, sample
 
@@ -183,6 +190,12 @@ def joint_location_error(plant: Any, plant_state, p_hat: Array) -> Array:
     """p_c − p̂_c in the world frame, for evaluations that need the vector, not
     only the norm `Trace.pc_error` (e.g. the coverage of an uncertainty region)."""
     return plant.truth(plant_state).p_c - p_hat
+
+
+def errors_now(plant: Any, plant_state, ctrl_state) -> dict[str, Array]:
+    """`metrics.errors` of the controller's estimates at this instant, for evaluations
+    that run their own loop (e.g. the coverage study's extra filter statistics)."""
+    return metrics.errors(plant.truth(plant_state), ctrl_state, plant.measure(plant_state))
 
 
 def all_finite(trace: Trace) -> Array:

@@ -9,9 +9,23 @@ from __future__ import annotations
 
 import numpy as np
 
+CHI2_3_95 = 7.814727903251178  # 95 % quantile of χ² with 3 degrees of freedom
+CHI2_2_95 = 5.991464547107979  # and with 2
+
 # The errors a summary reports, and the fields of a trace the reductions read.
 ERRORS = ("theta_t", "theta_k", "pc_error")
-FIELDS = (*ERRORS, "pc_error_perp", "force_peak", "qdot_peak", "limit_margin")
+# What the controller reports about its own errors (docs/ALGORITHM.md §2.9).
+UNCERTAINTY = ("pc_nees", "pc_nees_perp", "pc_radius", "theta_t_bound", "theta_k_bound")
+FIELDS = (*ERRORS, "pc_error_perp", "force_peak", "qdot_peak", "limit_margin", *UNCERTAINTY)
+
+# The size of the controller's region for each error (plotted as a band).
+BOUND_OF = {"theta_t": "theta_t_bound", "theta_k": "theta_k_bound", "pc_error": "pc_radius"}
+SERIES = (*ERRORS, *BOUND_OF.values())
+
+# Calibration of the reported uncertainty: at these times, the fraction of
+# trials whose truth lies inside the controller's 95 % region / bound.
+COVERAGE_TIMES_S = (5.0, 10.0, 25.0)
+COVERAGE_TARGET = 0.95
 
 # Convergence: the estimated angles below this [rad] and ‖p_c − p̂_c‖ below
 # CONVERGED_PC [m], from some sample to the end of the run.
@@ -64,7 +78,12 @@ class TrialReducer:
             "min_margin": np.full(n, np.inf, np.float32),
         }
         self.last_bad = np.full(n, -1, np.int64)
-        self.series: dict[str, list] = {q: [] for q in ERRORS}
+        self.series: dict[str, list] = {q: [] for q in SERIES}
+        self.coverage_at = {
+            at: int(round(at * record_hz))
+            for at in COVERAGE_TIMES_S
+            if int(round(at * record_hz)) < n_samples
+        }
 
     def add(self, start: int, seg: dict[str, np.ndarray], finite: np.ndarray | None = None):
         """Take samples ``start … start + k − 1`` (each field of shape (n, k))."""
@@ -84,6 +103,9 @@ class TrialReducer:
                 o[f"{q}_at_report"] = x[:, self.report_index - start].astype(np.float32)
             if start + k == self.n_samples:
                 o[f"{q}_final"] = x[:, -1].astype(np.float32)
+        for at, j in self.coverage_at.items():
+            if start <= j < start + k:
+                o.update(_inside(seg, j - start, at))
         ok = np.asarray(seg["pc_error"]) < CONVERGED_PC  # NaN compares False: not converged
         for q in self.angles:
             ok &= np.asarray(seg[q]) < CONVERGED_THETA
@@ -93,7 +115,7 @@ class TrialReducer:
         self.last_bad = np.where(any_bad, start + last, self.last_bad)
         if self.store_every:
             first = (-start) % self.store_every
-            for q in ERRORS:
+            for q in SERIES:
                 self.series[q].append(np.asarray(seg[q])[:, first :: self.store_every])
 
     def result(self) -> dict[str, np.ndarray]:
@@ -108,9 +130,54 @@ class TrialReducer:
             np.float32
         )
         if self.store_every:
-            for q in ERRORS:
+            for q in SERIES:
                 o[f"series_{q}"] = np.concatenate(self.series[q], 1).astype(np.float32)
         return o
+
+
+def _inside(seg: dict, j: int, at: float) -> dict[str, np.ndarray]:
+    """Per trial at sample j: whether the truth is inside each reported region, and its size."""
+    x = lambda f: np.asarray(seg[f])[:, j]
+    tag = f"{at:g}s"
+    return {
+        f"inside_pc_region_{tag}": x("pc_nees") <= CHI2_3_95,
+        f"inside_pc_region_off_axis_{tag}": x("pc_nees_perp") <= CHI2_2_95,
+        f"inside_theta_t_{tag}": x("theta_t") <= x("theta_t_bound"),
+        f"inside_theta_k_{tag}": x("theta_k") <= x("theta_k_bound"),
+        f"size_pc_region_{tag}": x("pc_radius").astype(np.float32),
+        f"size_theta_t_{tag}": x("theta_t_bound").astype(np.float32),
+        f"size_theta_k_{tag}": x("theta_k_bound").astype(np.float32),
+    }
+
+
+def coverage(res: dict, scenario, finite: np.ndarray) -> dict:
+    """The calibration block of a summary: per time, for each reported region of an
+    estimated quantity, the fraction of finite trials whose truth lies inside it
+    (target `COVERAGE_TARGET`) and the region's median size (m for p_c, rad)."""
+    angles = [q for q, on in (("theta_t", scenario.translate), ("theta_k", scenario.rotate)) if on]
+    names = [*angles, "pc_region", "pc_region_off_axis"]
+    out = {
+        "target": COVERAGE_TARGET,
+        "regions": {
+            "pc_region": "Σ's 95 % ellipsoid about p̂_c (χ²₃), size: its largest semi-axis [m]",
+            "pc_region_off_axis": "Σ's 95 % ellipse normal to k̂ (χ²₂): the part the motion uses",
+            "theta_t": "θ_t ≤ the controller's 95 % bound [rad]",
+            "theta_k": "θ_k ≤ the controller's 95 % bound [rad]",
+        },
+    }
+    for at in COVERAGE_TIMES_S:
+        tag = f"{at:g}s"
+        if f"inside_pc_region_{tag}" not in res or not finite.any():
+            continue
+        row = {}
+        for name in names:
+            inside = np.asarray(res[f"inside_{name}_{tag}"])[finite]
+            row[name] = {"fraction": float(np.mean(inside))}
+            if f"size_{name}_{tag}" in res:
+                size = np.asarray(res[f"size_{name}_{tag}"])[finite]
+                row[name]["median_size"] = float(np.median(size))
+        out[f"at_{tag}"] = row
+    return out
 
 
 def reduce_trace(trace, finite, report_index: int, record_hz: float, scenario, store_every=0):
@@ -184,6 +251,7 @@ def summarize(res: dict, scenario, seed: int, index: np.ndarray | None = None) -
         "min_margin": float(margin[finite].min()) if finite.any() else None,
         "peak_force_N": distribution(np.asarray(res["peak_force"])[finite]),
         "peak_qdot_rad_s": distribution(np.asarray(res["peak_qdot"])[finite]),
+        "coverage": coverage(res, scenario, finite),
         "worst": {
             **{f"{q}_at_report": worst(res[f"{q}_at_report"], index, seed, finite) for q in qs},
             "peak_force": worst(res["peak_force"], index, seed, finite),
@@ -203,4 +271,5 @@ def tails(res: dict, scenario, index: np.ndarray | None = None) -> dict:
         "nonfinite_trials": s["nonfinite_trials"],
         "joint_limit_trials": s["joint_limit_trials"],
         "peak_force_N": pick(s["peak_force_N"], ("p50", "p95", "p99", "max")),
+        "coverage": s["coverage"],
     }

@@ -342,7 +342,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
         sc = scenarios[0]
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
         one = sampler(plant, ranges, settings, sc)(0, 1)
-        n_store = 3 * (settings["samples"] // settings["store_every"] + 1) + 32
+        n_store = len(stats.SERIES) * (settings["samples"] // settings["store_every"] + 1) + 48
         chunk, info = auto_chunk(settings["plant"], seg, gains, one, settings["trials"], n_store)
         settings = {**settings, "chunk": chunk}
         print(
@@ -465,6 +465,10 @@ def plot_study_bands(out: Path, name: str, settings: dict) -> None:
         elif y.shape[0]:
             ax.plot(t, y.T, color="0.7", lw=0.6)
             ax.plot(t, y.mean(0), color="k", lw=1.5)
+        b = stats.BOUND_OF[q]
+        bound = load_results(out, name, keys=(f"series_{b}",)).get(f"series_{b}")
+        if bound is not None and bound[keep].size:  # (absent in a study from before §2.9)
+            report.plot_bound(ax, t, bound[keep])
         ax.set_ylabel(report._NAMES[q])
         ax.set_yscale("log")
         ax.grid(alpha=0.3)
@@ -539,6 +543,26 @@ def markdown(summary: dict) -> str:
             f"{'—' if never is None else f'{never:.4f}'} | {show(s['nonfinite_trials'])} | "
             f"{show(s['joint_limit_trials'])} | {'—' if mm is None else f'{mm:.3f}'} |"
         )
+    lines += [
+        "",
+        "## Is the reported uncertainty calibrated?",
+        "",
+        "Fraction of the finite trials whose truth lies inside the controller's 95 % region "
+        "(target 0.95; docs/ALGORITHM.md §2.9), median size in brackets (m, rad).",
+        "",
+        "| scenario | region | " + " | ".join(f"{t:g} s" for t in stats.COVERAGE_TIMES_S) + " |",
+        "|---|---|" + "---|" * len(stats.COVERAGE_TIMES_S),
+    ]
+    for name, s in summary["scenarios"].items():
+        cov = s.get("coverage", {})
+        for region in cov.get("regions", {}):
+            cells = []
+            for t in stats.COVERAGE_TIMES_S:
+                c = cov.get(f"at_{t:g}s", {}).get(region)
+                size = "" if c is None or "median_size" not in c else f" ({c['median_size']:.3g})"
+                cells.append("—" if c is None else f"{c['fraction']:.3f}{size}")
+            if any(c != "—" for c in cells):
+                lines.append(f"| {name} | {region} | " + " | ".join(cells) + " |")
     lines += ["", f"## The {stats.N_WORST} worst trials (seed, index: value)", ""]
     for name, s in summary["scenarios"].items():
         for key, rows in s["worst"].items():

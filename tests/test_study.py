@@ -104,6 +104,39 @@ def test_distribution_and_worst_trials():
     assert [r["index"] for r in w] == [1099, 1098, 1097] and w[0]["seed"] == 5
 
 
+def test_summary_coverage_counts_the_truth_inside_the_reported_regions():
+    """Synthetic NEES and bounds at 10 Hz: the coverage block against direct counts."""
+    rng = np.random.default_rng(3)
+    n, m = 40, 260
+    fields = {f: rng.uniform(0.01, 0.2, (n, m)).astype(np.float32) for f in stats.FIELDS}
+    fields["pc_nees"] = rng.chisquare(3, (n, m)).astype(np.float32)
+    fields["pc_nees_perp"] = rng.chisquare(2, (n, m)).astype(np.float32)
+    fields["limit_margin"][:] = 0.5
+    finite = np.ones(n, bool)
+    finite[7] = False  # a non-finite trial is left out of every fraction
+    sc = ji.get_scenario("simultaneous")
+    red = stats.TrialReducer(n, m, 10.0, 250, ("theta_t", "theta_k"))
+    red.add(0, {f: v[:, :100] for f, v in fields.items()}, finite)  # in two segments
+    red.add(100, {f: v[:, 100:] for f, v in fields.items()})
+    cov = stats.summarize(red.result(), sc, 0)["coverage"]
+    for at in stats.COVERAGE_TIMES_S:
+        j, row = int(at * 10), cov[f"at_{at:g}s"]
+        x = {f: v[finite, j] for f, v in fields.items()}
+        assert row["pc_region"]["fraction"] == np.mean(x["pc_nees"] <= 7.8147279)
+        assert row["pc_region_off_axis"]["fraction"] == np.mean(x["pc_nees_perp"] <= 5.9914645)
+        assert row["theta_t"]["fraction"] == np.mean(x["theta_t"] <= x["theta_t_bound"])
+        assert row["theta_k"]["fraction"] == np.mean(x["theta_k"] <= x["theta_k_bound"])
+        assert row["theta_k"]["median_size"] == pytest.approx(np.median(x["theta_k_bound"]))
+        assert row["pc_region"]["median_size"] == pytest.approx(np.median(x["pc_radius"]))
+    # About 95 % of χ² draws fall inside their 95 % quantile.
+    assert 0.8 < cov["at_25s"]["pc_region"]["fraction"] <= 1.0
+    # A rotation-only scenario has no θ_t row.
+    assert (
+        "theta_t"
+        not in stats.summarize(red.result(), ji.get_scenario("rotational"), 0)["coverage"]["at_5s"]
+    )
+
+
 def test_reproduce_summary_keeps_keys_and_adds_tails(tmp_path):
     """A synthetic trace: the tails against NumPy, the old keys unchanged, a tail table."""
     rng = np.random.default_rng(1)
@@ -116,6 +149,7 @@ def test_reproduce_summary_keeps_keys_and_adds_tails(tmp_path):
         "pc_error_e1": (3,),
         "f": (1, 3),
         "tau": (1, 3),
+        "pc_cov": (3, 3),
     }
     arrays = {
         f: rng.uniform(0.01, 0.2, (n, m) + shape.get(f, ())).astype(np.float32)

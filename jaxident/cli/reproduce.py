@@ -171,7 +171,8 @@ def run(args) -> int:
         parts = [f"  {sc.name}:"]
         for key in ("theta_t", "theta_k", "pc_error"):
             if s[key] is not None:
-                parts.append(f"{key}@25s={s[key]['at_25s']['mean']:.4f}")
+                at25 = min(report.REPORT_TIME_S, header["horizon_s"])  # a shorter run: its end
+                parts.append(f"{key}@{at25:g}s={s[key]['at_25s']['mean']:.4f}")
                 if "at_report" in s[key]:
                     at = header["report_at_s"]
                     parts.append(f"@{at:g}s={s[key]['at_report']['mean']:.4f}")
