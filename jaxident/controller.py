@@ -91,10 +91,12 @@ def step(
         robust,
     )
     p_hat, P, K = kalman.update(p_pred, P_pred, y, C, Q_blk, dt, return_gain=True)
-    # Its error covariance as run (§2.9): the region the controller reports.
+    # Its error covariance as run (§2.9): the region the controller reports
+    # (a report, never differentiated: tuning's reverse pass skips it).
     Sigma = uncertainty.pc_covariance_step(
         state.unc.Sigma, A, K, C, state.p_hat, p_s, state.unc.sensor_std, dt, axis, robust
     )
+    Sigma = jax.lax.stop_gradient(Sigma)
 
     # References v_d, ω_d: 0.1 Hz sinusoids (Sec. V), slowed near a force limit.
     # In runs of both DOF, ω_d may run at another frequency than v_d (§2.7).

@@ -34,9 +34,28 @@ def errors(truth: Truth, state: CtrlState, meas: Measurement) -> dict[str, Array
         pc_error_e1=meas.R1.T @ e,
         t_hat=t_hat,
         k_hat=k_hat,
-        pc_nees=e @ jnp.linalg.solve(Sigma, e),
-        pc_nees_perp=e2 @ jnp.linalg.solve(B.T @ Sigma @ B, e2),
+        pc_nees=nees(Sigma, e),
+        pc_nees_perp=nees(B.T @ Sigma @ B, e2),
     )
+
+
+# The smallest semi-axis a region is given [m]: in float32 a Σ contracted by a
+# large gain (the paper's rotational runs) rounds to singular, and eᵀΣ⁻¹e to
+# inf or NaN, which would make a trial's trace non-finite.
+NEES_FLOOR_M = 1e-4
+
+
+def nees(Sigma: Array, e: Array) -> Array:
+    """eᵀ Σ⁻¹ e for a symmetric PSD Σ, its eigenvalues floored at ``NEES_FLOOR_M``².
+
+    Finite for any finite Σ (singular or rounded indefinite) and without
+    gradient: a report of the controller's uncertainty, never a loss term.
+    """
+    S = jax.lax.stop_gradient(0.5 * (Sigma + jnp.swapaxes(Sigma, -1, -2)))
+    e = jax.lax.stop_gradient(e)
+    lam, V = jnp.linalg.eigh(S)
+    z = jnp.swapaxes(V, -1, -2) @ e
+    return jnp.sum(z**2 / jnp.maximum(lam, NEES_FLOOR_M**2), -1)
 
 
 def limit_margin(q: Array, q_lo: Array, q_hi: Array) -> Array:

@@ -228,8 +228,11 @@ def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
 
 
 def plot_bound(ax, t: np.ndarray, bound: np.ndarray) -> None:
-    """The median over trials of the controller's 95 % bound on an error (§2.9), dotted."""
-    ax.plot(t, np.nanmedian(bound, 0), color="C0", lw=1.0, ls=":", label="95 % bound (median)")
+    """The controller's 95 % bound on an error (§2.9) over the trials: its 5–95 %
+    spread as a blue band, its median dotted; an error below it is inside its region."""
+    lo, mid, hi = np.nanpercentile(bound, (5, 50, 95), axis=0)
+    ax.fill_between(t, lo, hi, color="C0", alpha=0.12, lw=0)
+    ax.plot(t, mid, color="C0", lw=1.0, ls=":", label="95 % bound (median, 5–95 %)")
 
 
 def plot_cdf(path: Path, finals: dict[str, dict[str, np.ndarray]], at_s: float) -> None:

@@ -101,7 +101,7 @@ def mark_step(unc: Uncertainty, t_hat_e2: Array, k_hat_e2: Array, time, period_e
       time: the time at the end of this control period [s].
       period_end: whether a period ends with this control period (a traced bool).
     """
-    now = jnp.stack([t_hat_e2, k_hat_e2])[None]
+    now = jax.lax.stop_gradient(jnp.stack([t_hat_e2, k_hat_e2]))[None]  # a report
     marks = jnp.where(period_end, jnp.concatenate([unc.marks[1:], now]), unc.marks)
     periods = unc.periods + jnp.where(period_end, 1.0, 0.0).astype(unc.periods.dtype)
     mark_time = jnp.where(period_end, jnp.asarray(time, unc.mark_time.dtype), unc.mark_time)

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxident import kalman
+from jaxident import kalman, uncertainty
 from jaxident.studies import coverage
 
 # Monte-Carlo sample size and the tolerance it allows: the relative standard
@@ -49,7 +49,7 @@ def test_error_covariance_step_matches_monte_carlo():
 
 
 def test_observation_noise_is_the_residual_of_eq_12():
-    """y − C p_c of (12) with noisy f and τ has the covariance `observation_noise` gives."""
+    """y − C p_c of (12) with noisy f and τ has the covariance `residual_covariance` gives."""
     rng = np.random.default_rng(1)
     p_c, p_s = np.array([0.5, 0.1, 0.8]), np.array([0.45, 0.25, 0.82])
     f = np.array([1.0, -2.0, 0.5])
@@ -60,7 +60,7 @@ def test_observation_noise_is_the_residual_of_eq_12():
     obs = jax.vmap(lambda fi, ti: kalman.observation_model(fi[None], ti[None], p_s[None]))
     y, C = obs(jnp.asarray(f_n), jnp.asarray(tau_n))
     res = np.asarray(y - jnp.einsum("nij,j->ni", C, p_c))
-    want = np.asarray(coverage.observation_noise(jnp.asarray(p_c - p_s), sig_f, sig_tau))
+    want = np.asarray(uncertainty.residual_covariance(jnp.asarray(p_c - p_s), sig_f, sig_tau))
     emp = _sample_cov(res)
     scale = np.sqrt(np.outer(np.diag(emp), np.diag(emp)))
     np.testing.assert_array_less(np.abs(want - emp) / scale, MC_RTOL)

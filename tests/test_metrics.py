@@ -67,3 +67,22 @@ def test_report_names_the_trials_that_reach_a_limit():
     s = report.scenario_summary(get_scenario("translational"), _trace(margins), finite, 1.0)
     assert s["joint_limits"]["hit_trials"] == [1]
     assert s["joint_limits"]["min_margin"] == 0.5 * report.LIMIT_HIT_MARGIN
+
+
+def test_nees_matches_numpy_and_stays_finite_for_a_collapsed_covariance():
+    """eᵀΣ⁻¹e against NumPy for a well-conditioned Σ; finite, ≥ 0 and floored at
+    NEES_FLOOR_M for a singular or rounded-indefinite Σ (a non-finite NEES would
+    mark the trial's trace non-finite)."""
+    rng = np.random.default_rng(5)
+    for _ in range(10):
+        a = rng.normal(size=(3, 3)) * 0.05
+        S = a @ a.T + 1e-3 * np.eye(3)
+        e = rng.normal(size=3) * 0.05
+        got = float(metrics.nees(jnp.asarray(S), jnp.asarray(e)))
+        assert abs(got - e @ np.linalg.solve(S, e)) < 1e-4 * max(1.0, abs(got))
+    u = np.array([0.0, 0.6, 0.8])
+    for S in (0.01 * np.outer(u, u), 0.01 * np.outer(u, u) - 1e-9 * np.eye(3)):
+        e = np.array([0.01, 0.0, 0.0])  # off the only direction Σ spans
+        got = np.asarray(metrics.nees(jnp.asarray(S, jnp.float32), jnp.asarray(e, jnp.float32)))
+        assert np.isfinite(got) and got >= 0
+        assert abs(float(got) - (0.01 / metrics.NEES_FLOOR_M) ** 2) < 1e-3 * float(got)
