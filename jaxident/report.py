@@ -173,6 +173,8 @@ def summary_markdown(header: dict, scenarios: dict, extra: dict) -> str:
             ]
             lines.append(f"| {name} | " + " | ".join(cells) + " |")
     lines += ["", *tail_table(scenarios, at)]
+    coverage = {n: s["tails"].get("coverage", {}) for n, s in scenarios.items()}
+    lines += ["", *coverage_table(coverage)]
     bad = {n: e["nonfinite_trials"] for n, e in extra.items() if e.get("nonfinite_trials")}
     if bad:
         lines += ["", "## Non-finite trials", ""]
@@ -185,6 +187,32 @@ _NAMES = {"theta_t": "θ_t", "theta_k": "θ_k", "pc_error": "‖p_c − p̂_c‖
 
 def _g(x) -> str:
     return "—" if x is None else f"{x:.4g}"
+
+
+def coverage_table(coverage: dict) -> list[str]:
+    """Markdown lines: per scenario and reported region, the fraction of trials whose
+    truth lies inside it at each coverage time, median size in brackets
+    (``coverage``: scenario name → `stats.coverage` block)."""
+    times = stats.COVERAGE_TIMES_S
+    lines = [
+        "## Is the reported uncertainty calibrated?",
+        "",
+        "Fraction of the finite trials whose truth lies inside the controller's 95 % region "
+        "(target 0.95; docs/ALGORITHM.md §2.9), median size in brackets (m, rad).",
+        "",
+        "| scenario | region | " + " | ".join(f"{t:g} s" for t in times) + " |",
+        "|---|---|" + "---|" * len(times),
+    ]
+    for name, cov in coverage.items():
+        for region in cov.get("regions", {}):
+            cells = []
+            for t in times:
+                c = cov.get(f"at_{t:g}s", {}).get(region)
+                size = "" if c is None or "median_size" not in c else f" ({c['median_size']:.3g})"
+                cells.append("—" if c is None else f"{c['fraction']:.3f}{size}")
+            if any(c != "—" for c in cells):
+                lines.append(f"| {name} | {region} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def tail_table(scenarios: dict, at_s: float = REPORT_TIME_S) -> list[str]:

@@ -543,26 +543,8 @@ def markdown(summary: dict) -> str:
             f"{'—' if never is None else f'{never:.4f}'} | {show(s['nonfinite_trials'])} | "
             f"{show(s['joint_limit_trials'])} | {'—' if mm is None else f'{mm:.3f}'} |"
         )
-    lines += [
-        "",
-        "## Is the reported uncertainty calibrated?",
-        "",
-        "Fraction of the finite trials whose truth lies inside the controller's 95 % region "
-        "(target 0.95; docs/ALGORITHM.md §2.9), median size in brackets (m, rad).",
-        "",
-        "| scenario | region | " + " | ".join(f"{t:g} s" for t in stats.COVERAGE_TIMES_S) + " |",
-        "|---|---|" + "---|" * len(stats.COVERAGE_TIMES_S),
-    ]
-    for name, s in summary["scenarios"].items():
-        cov = s.get("coverage", {})
-        for region in cov.get("regions", {}):
-            cells = []
-            for t in stats.COVERAGE_TIMES_S:
-                c = cov.get(f"at_{t:g}s", {}).get(region)
-                size = "" if c is None or "median_size" not in c else f" ({c['median_size']:.3g})"
-                cells.append("—" if c is None else f"{c['fraction']:.3f}{size}")
-            if any(c != "—" for c in cells):
-                lines.append(f"| {name} | {region} | " + " | ".join(cells) + " |")
+    covs = {name: s.get("coverage", {}) for name, s in summary["scenarios"].items()}
+    lines += ["", *report.coverage_table(covs)]
     lines += ["", f"## The {stats.N_WORST} worst trials (seed, index: value)", ""]
     for name, s in summary["scenarios"].items():
         for key, rows in s["worst"].items():

@@ -130,6 +130,12 @@ def test_summary_coverage_counts_the_truth_inside_the_reported_regions():
         assert row["pc_region"]["median_size"] == pytest.approx(np.median(x["pc_radius"]))
     # About 95 % of χ² draws fall inside their 95 % quantile.
     assert 0.8 < cov["at_25s"]["pc_region"]["fraction"] <= 1.0
+    # summary.md of reproduce and study: one row per region, a cell per time.
+    rows = [r for r in report.coverage_table({"simultaneous": cov}) if r.startswith("| simul")]
+    assert len(rows) == 4
+    c = cov["at_10s"]["theta_k"]
+    want = f"{c['fraction']:.3f} ({c['median_size']:.3g})"
+    assert want in next(r for r in rows if "| theta_k |" in r)
     # A rotation-only scenario has no θ_t row.
     assert (
         "theta_t"

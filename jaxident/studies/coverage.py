@@ -65,7 +65,7 @@ def trial_nees(plant, gains, scenario, horizon_s: float):
 
     def one(trial):
         ps, cs = initial_carry(plant, trial)
-        z = jnp.zeros((), ps.p1.dtype)
+        z = jnp.zeros((), cs.p_hat.dtype)
         carry = (ps, cs, z, z)
 
         def control(c, _):
