@@ -21,7 +21,9 @@ export PYTHONPATH=${PYTHONPATH:-$PWD}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader | tee "$out/device.txt"
 case $step in
   soak)
-    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 24576 --seed 424242 --mixed \
+    # One scenario per call, each written to soak.json as it ends (a cut-off run keeps the rest).
+    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
+      --scenarios rotational,simultaneous,translational \
       --out "$out/seed424242" 2>&1 | tee "$out/soak.log" ;;
   soak2)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 24576 --seed 7 --mixed \
