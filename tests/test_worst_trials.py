@@ -56,10 +56,19 @@ def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant):
             assert (x[:, -1] <= x[:, 0]).all(), f"{sc.name} {name}: {x[:, 0]} -> {x[:, -1]}"
 
 
+# A joint speed no arm reaches: the loop has diverged (the safe loop's trials
+# peak below 1 rad/s, docs/STUDIES.md §1.3). Whether a diverged float32 run overflows to
+# inf/NaN within 5 s depends on rounding (it did before the uncertainty was
+# added to the controller state; since, trial 460 peaks at 2.5e4 rad/s and
+# 9.9 kN, finite).
+DIVERGED_QDOT = 1e3  # rad/s
+
+
 def test_paper_loop_still_diverges_on_trial_460(plant):
     sc = ji.get_scenario("rotational")
     trials = _draw(plant, sc, (460,))
-    _, finite, _ = runner.run(
+    trace, finite, _ = runner.run(
         plant, ji.paper_gains(), trials, sc.with_loop("paper"), ji.Horizon(5.0)
     )
-    assert not finite[0]
+    peak = float(np.nanmax(np.asarray(trace.qdot_peak)[0]))
+    assert not finite[0] or peak > DIVERGED_QDOT, f"peak |q̇| {peak} rad/s"
