@@ -53,19 +53,15 @@ def _ranges(plant: MJXPlant) -> TrialRanges:
     return plant.trial_ranges().with_physics(sigma_f=0.0, sigma_tau=0.0)
 
 
-def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
-    """JAX rollout, batch baseline and per-trial baseline on the same trials."""
+def _baselines(settle_steps: int, scenario: str, horizon_s: float) -> dict:
+    """Batch baseline and per-trial baseline (MuJoCo C) on the same trials."""
     plant = _plant(settle_steps)
     sc = ji.get_scenario(scenario)
     trials = ji.sample_trials(
         _SEED, _N_TRIALS, _ranges(plant), estimate_t=sc.translate, estimate_k=sc.rotate
     )
-    gains = ji.paper_gains()
-    trace, finite = jax.jit(runner.batched_rollout(plant, sc, ji.Horizon(horizon_s)))(gains, trials)
-    assert np.all(np.asarray(finite))
-    jx = {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
     q_ik, _ = mc.solve_ik(plant, trials)
-    g, scd = mc.gains_dict(gains), mc.scenario_dict(sc)
+    g, scd = mc.gains_dict(ji.paper_gains()), mc.scenario_dict(sc)
     batch_plant = mc.BatchPlant(plant, trials, q_ik=q_ik)
     loop_plant = mc.LoopPlant(plant, trials, q_ik=q_ik)
     batch, _, _ = mc.run_batch(batch_plant, g, scd, horizon_s)
@@ -73,14 +69,28 @@ def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
     return {
         "batch_plant": batch_plant,
         "loop_plant": loop_plant,
-        "jax": jx,
         "batch": batch,
         "loop": loop,
         "scenario": sc,
         "plant": plant,
         "trials": trials,
         "q_ik": q_ik,
+        "horizon_s": horizon_s,
     }
+
+
+def _jax_rollout(run: dict) -> dict:
+    """The JAX rollout of the baselines' trials (its compile: ~2 min cold on 2 cores)."""
+    rollout = runner.batched_rollout(run["plant"], run["scenario"], ji.Horizon(run["horizon_s"]))
+    trace, finite = jax.jit(rollout)(ji.paper_gains(), run["trials"])
+    assert np.all(np.asarray(finite))
+    return {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
+
+
+def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
+    """JAX rollout, batch baseline and per-trial baseline on the same trials."""
+    run = _baselines(settle_steps, scenario, horizon_s)
+    return {**run, "jax": _jax_rollout(run)}
 
 
 def _check_against_jax(c: dict, jx: dict, sc) -> dict:
@@ -113,9 +123,14 @@ def _check_against_jax(c: dict, jx: dict, sc) -> dict:
 
 @pytest.fixture(scope="module")
 def fast():
-    # settle_steps = 0 keeps the physics out of the reset jit (one compiled
-    # rollout of ~70 s on 2 CPU cores); the slow tests use the default 200.
-    return _run_all(0, "simultaneous", 0.5)
+    # settle_steps = 0 keeps the physics out of the reset jit; the slow
+    # tests use the default 200.
+    return _baselines(0, "simultaneous", 0.5)
+
+
+@pytest.fixture(scope="module")
+def fast_jax(fast):
+    return _jax_rollout(fast)
 
 
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
@@ -125,9 +140,10 @@ def test_batch_baseline_equals_loop_baseline(fast):
         np.testing.assert_allclose(fast["batch"][k], fast["loop"][k], rtol=0, atol=1e-12)
 
 
+@pytest.mark.slow  # the MJX rollout's cold compile (115 s of the quick suite's 10 min)
 @pytest.mark.parametrize("baseline", ["batch", "loop"])
-def test_baseline_matches_jax_simultaneous(fast, baseline):
-    _check_against_jax(fast[baseline], fast["jax"], fast["scenario"])
+def test_baseline_matches_jax_simultaneous(fast, fast_jax, baseline):
+    _check_against_jax(fast[baseline], fast_jax, fast["scenario"])
 
 
 def test_trial_models_match_trial_mj_model(fast):
