@@ -186,7 +186,7 @@ def step(
         jnp.floor((now + half) / period) > jnp.floor((now - half) / period)
     )
     unc = uncertainty.mark_step(state.unc._replace(Sigma=Sigma), new_t, new_k, now, period_end)
-    new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, state.time + dt, unc)
+    new_state = CtrlState(p_hat, P, new_t, new_k, int_f, int_tau, now, unc)
     return new_state, qdot
 
 
