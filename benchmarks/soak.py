@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios", default="translational,rotational,simultaneous")
     p.add_argument("--horizon", type=float, default=30.0)
     p.add_argument("--initial-error", type=float, default=0.15)
-    p.add_argument("--gains", type=Path, default=None)
+    p.add_argument("--gains", default=None, help="a preset (paper, tuned) or a gains JSON file")
     p.add_argument("--loop", default=DEFAULT_LOOP, choices=sorted(LOOPS), help="loop variant")
     p.add_argument("--max-force", type=float, default=None)
     p.add_argument(

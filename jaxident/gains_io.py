@@ -100,14 +100,16 @@ def load_preset(name: str) -> tuple[Gains, dict | None]:
 
 
 def load_gains(path: str | Path | None) -> Gains:
-    """Paper gains, overridden by the gains of a JSON file (see `gains_from_file_data`).
+    """The gains of a shipped preset (a str in `jaxident.presets.NAMES`; None is
+    ``paper``) or paper gains overridden by a JSON file (see `gains_from_file_data`;
+    a `Path` is always a file, so ``Path("./tuned")`` reads the file ``tuned``).
 
     Raises:
       OSError: if the file cannot be read.
       ValueError: naming the file, for invalid JSON or unknown gains.
     """
-    if path is None:
-        return paper_gains()
+    if path is None or (isinstance(path, str) and path in presets.NAMES):
+        return load_preset(presets.PAPER if path is None else path)[0]
     text = Path(path).read_text()
     try:
         return gains_from_file_data(json.loads(text))

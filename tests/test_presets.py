@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +39,8 @@ def test_gains_names_resolve_to_presets():
     assert _same(options.gains_file("tuned"), tuned)
     assert _same(options.gains_file("paper"), paper_gains())
     assert _same(options.gains_file(None), paper_gains())
+    assert _same(gains_io.load_gains("tuned"), tuned)  # the library's loader (benchmarks, studies)
+    assert _same(gains_io.load_gains(None), paper_gains())
     assert not _same(tuned, paper_gains())
     assert data["name"] == "tuned"
 
@@ -47,6 +50,7 @@ def test_a_file_called_like_a_preset_is_read_as_a_file(tmp_path, monkeypatch):
     (tmp_path / "tuned").write_text(json.dumps({"gamma_t": 7.0}))
     assert float(options.gains_file("./tuned").gamma_t) == 7.0
     assert not _same(options.gains_file("tuned"), options.gains_file("./tuned"))
+    assert float(gains_io.load_gains(Path("tuned")).gamma_t) == 7.0  # a Path is a file
 
 
 def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():

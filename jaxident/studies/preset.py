@@ -36,8 +36,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from jaxident import gains_io, presets, runner
-from jaxident.gains_io import PRESET_SCHEMA, gains_json, load_preset
+from jaxident import gains_io, runner
+from jaxident.gains_io import PRESET_SCHEMA, gains_json
 from jaxident.plants.factory import make_plant
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
@@ -355,10 +355,7 @@ def main(argv=None) -> int:
     if args.cmd == "make":
         make(args.out, plants)
         return 0
-    if args.gains in presets.NAMES:
-        other = load_preset(args.gains)[0]
-    else:
-        other = gains_io.load_gains(args.gains)
+    other = gains_io.load_gains(args.gains)
     errors = tuple(float(e) for e in args.initial_errors.split(","))
     settings = {**HELDOUT, "initial_errors": errors}
     result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings)
