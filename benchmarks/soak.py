@@ -21,8 +21,9 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import runner, stats
-from jaxident.gains_io import load_gains
+from jaxident.gains_io import gains_loop, load_gains
 from jaxident.jaxconfig import enable_compilation_cache
+from jaxident.physics import PHYSICS
 from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATIONS, get_scenario
@@ -76,8 +77,16 @@ def main(argv=None) -> int:
     p.add_argument("--scenarios", default="translational,rotational,simultaneous")
     p.add_argument("--horizon", type=float, default=30.0)
     p.add_argument("--initial-error", type=float, default=0.15)
+    p.add_argument(
+        "--physics", default="default", choices=list(PHYSICS), help="trial physics preset"
+    )
     p.add_argument("--gains", default=None, help="a preset (paper, tuned) or a gains JSON file")
-    p.add_argument("--loop", default=DEFAULT_LOOP, choices=sorted(LOOPS), help="loop variant")
+    p.add_argument(
+        "--loop",
+        default=None,
+        choices=sorted(LOOPS),
+        help=f"loop variant (default: the gains' preset's, else {DEFAULT_LOOP})",
+    )
     p.add_argument("--max-force", type=float, default=None)
     p.add_argument(
         "--observation", default="paper", choices=sorted(OBSERVATIONS), help="filter observation"
@@ -86,8 +95,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("results/soak"))
     args = p.parse_args(argv)
     enable_compilation_cache()
-    plant, ranges = make_plant(args.plant, None, 1)
+    plant, ranges = make_plant(args.plant, None, 1, physics=args.physics)
     gains = load_gains(args.gains)
+    args.loop = args.loop or gains_loop(args.gains) or DEFAULT_LOOP
     horizon = Horizon(args.horizon)
     rows = {}
     t_all = time.perf_counter()
@@ -156,6 +166,7 @@ def main(argv=None) -> int:
                 mixed=args.mixed,
                 max_force=args.max_force,
                 observation=args.observation,
+                physics=args.physics,
                 gains=str(args.gains) if args.gains else "paper",
                 scenarios=rows,
             ),

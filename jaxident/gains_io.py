@@ -11,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxident import presets
+from jaxident.scenarios import LOOPS
 from jaxident.types import Gains, paper_gains
 
 # The schema of a preset file (`jaxident.presets`); a file that names another
@@ -18,6 +19,10 @@ from jaxident.types import Gains, paper_gains
 PRESET_SCHEMA = "jaxident.gains-preset/1"
 # What a preset file holds besides its gains (`check_preset`).
 PRESET_KEYS = ("schema", "name", "description", "gains", "made_by", "heldout")
+# Optional: the loop variant (`jaxident.scenarios.LOOPS`) the preset's gains are
+# meant for and were validated with; commands that run a preset use it unless
+# ``--loop`` says otherwise (`gains_loop`).
+PRESET_LOOP_KEY = "loop"
 REMAKE = "python -m jaxident.studies.preset make --out DIR"
 
 
@@ -77,6 +82,11 @@ def check_preset(data) -> dict:
         gains_from_json(data["gains"])
     except ValueError as e:
         raise ValueError(f"preset gains: {e}; {fix}") from None
+    loop = data.get(PRESET_LOOP_KEY)
+    if loop is not None and loop not in LOOPS:
+        raise ValueError(
+            f"preset {PRESET_LOOP_KEY!r} {loop!r} is not a loop variant ({', '.join(LOOPS)}); {fix}"
+        )
     return data
 
 
@@ -97,6 +107,25 @@ def load_preset(name: str) -> tuple[Gains, dict | None]:
     except ValueError as e:
         raise ValueError(f"{path}: {e}") from None
     return gains_from_json(data["gains"]), data
+
+
+def gains_loop(source: str | Path | None) -> str | None:
+    """The loop variant that the gains of ``source`` (as `load_gains` reads it) are
+    meant for: a preset's ``loop`` entry, None for the paper's gains, a preset
+    that names no loop or a plain gains file (such as a ``tuned.json``).
+
+    Raises:
+      OSError: if a file cannot be read.
+      ValueError: for invalid JSON or a broken preset file.
+    """
+    if source is None or (isinstance(source, str) and source in presets.NAMES):
+        data = load_preset(presets.PAPER if source is None else source)[1]
+    else:
+        data = json.loads(Path(source).read_text())
+        if not (isinstance(data, dict) and "schema" in data):
+            return None
+        data = check_preset(data)
+    return None if data is None else data.get(PRESET_LOOP_KEY)
 
 
 def load_gains(path: str | Path | None) -> Gains:

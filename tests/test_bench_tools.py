@@ -78,3 +78,19 @@ def test_throughput_series_merges_runs_per_plant_device_and_horizon(tmp_path):
     path = tmp_path / "x.json"
     common.write_json(path, a, quiet=True)
     assert json.loads(path.read_text()) == a and not list(tmp_path.glob("*.tmp"))
+
+
+def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
+    """benchmarks.soak reads --gains like the CLI: the preset runs the loop it names."""
+    from benchmarks import soak
+
+    argv = ["--plant", "analytic", "--trials", "3", "--chunk", "3", "--horizon", "1"]
+    argv += ["--scenarios", "rotational", "--gains", "tuned", "--physics", "wide"]
+    assert soak.main([*argv, "--out", str(tmp_path / "a")]) == 0
+    data = json.loads((tmp_path / "a" / "soak.json").read_text())
+    assert (data["gains"], data["loop"], data["physics"]) == ("tuned", "robust", "wide")
+    table = data["scenarios"]["rotational"]
+    assert table["n"] == 3 and table["non_finite_trials"] == []
+    assert 0 < table["theta_k"]["mean"] <= table["theta_k"]["max"]
+    assert soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "b")]) == 0
+    assert json.loads((tmp_path / "b" / "soak.json").read_text())["loop"] == "safe"

@@ -7,6 +7,7 @@ import pytest
 
 import jaxident as ji
 from jaxident import cli, runner
+from jaxident.gains_io import load_gains
 from jaxident.plants.analytic import AnalyticPlant
 
 
@@ -22,6 +23,7 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
         assert s["all_finite"] and s["joint_limits"] == {"min_margin": 0.5, "hit_trials": []}
     assert summary["scenarios"]["translational"]["theta_k"] is None
     assert "| simultaneous |" in (tmp_path / "summary.md").read_text()
+    assert summary["loop"] == "safe"  # the paper's gains run the default loop
     # The numbers are the runner's for the same trials (last sample: the run is short).
     sc = ji.get_scenario("rotational")
     trials = ji.sample_trials(0, 2, estimate_t=False, estimate_k=True)
@@ -47,6 +49,18 @@ def test_reproduce_reports_at_another_time(tmp_path, capsys):
     tail = s["tails"]["errors_at_report"]["theta_k"]
     np.testing.assert_allclose(tail["max"], want.max(), atol=1e-6)
     assert "## Mean at 0.5 s" in (tmp_path / "summary.md").read_text()
+    # The preset runs the loop its file names, and the summary says so.
+    assert cli.main([*args, "--gains", "tuned", "--out", str(tmp_path / "t")]) == 0
+    tuned = json.loads((tmp_path / "t" / "summary.json").read_text())
+    assert tuned["loop"] == "robust"
+    trace, _, _ = runner.run(
+        AnalyticPlant(), load_gains("tuned"), trials, sc.with_loop("robust"), ji.Horizon(1.0)
+    )
+    np.testing.assert_allclose(
+        tuned["scenarios"]["rotational"]["theta_k"]["at_25s"]["mean"],
+        np.asarray(trace.theta_k)[:, -1].mean(),
+        atol=1e-6,
+    )
     # Beyond the horizon: a one-line error naming the fix.
     assert cli.main([*args, "--report-at", "2", "--out", str(tmp_path / "b")]) == 2
     assert "raise --horizon or lower --report-at" in capsys.readouterr().err

@@ -12,6 +12,7 @@ import pytest
 
 from jaxident import cli, gains_io, presets
 from jaxident.cli import options
+from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.studies import preset as study
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
 from jaxident.types import paper_gains
@@ -64,7 +65,11 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
     settings = data["heldout"]["settings"]
     assert settings["seed"] not in study.stage_seeds()
     assert study.stage_seeds() >= {0, VAL_SEED_OFFSET, TEST_SEED_OFFSET}
+    loops = settings.pop("loops")
     assert settings == {**study.HELDOUT, "initial_errors": list(study.HELDOUT["initial_errors"])}
+    # The table was made with the loop the preset is shipped for (the paper's gains: the default).
+    assert loops == {"paper": DEFAULT_LOOP, "tuned": data["loop"]}
+    assert data["loop"] == study.PRESET_LOOP
     assert settings["trials"] >= 200 and settings["physics"] == "wide"
 
 
@@ -76,6 +81,7 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
         (lambda d: d.pop("heldout"), "missing heldout"),
         (lambda d: d.update(gains=[1, 2]), "'gains' must be a JSON object"),
         (lambda d: d["gains"].update(gamma_x=1.0), "unknown gains ['gamma_x']"),
+        (lambda d: d.update(loop="fast"), "preset 'loop' 'fast' is not a loop variant"),
     ],
 )
 def test_a_preset_of_the_wrong_schema_names_the_fix(change, message):
@@ -99,6 +105,25 @@ def test_the_cli_refuses_a_preset_file_of_another_schema(tmp_path, capsys):
     assert cli.main(args) == 2
     err = capsys.readouterr().err
     assert "jaxident.gains-preset/9" in err and gains_io.REMAKE in err
+
+
+def test_a_preset_runs_with_its_own_loop_unless_told_otherwise(tmp_path):
+    """--gains tuned runs the loop the preset names; --loop wins; other gains: the default."""
+    assert gains_io.gains_loop("tuned") == "robust" == study.PRESET_LOOP
+    assert gains_io.gains_loop("paper") is None and gains_io.gains_loop(None) is None
+    plain = tmp_path / "tuned.json"  # what 'jaxident tune' writes: gains, no loop
+    plain.write_text(json.dumps({"tuned": {"gamma_t": 7.0}}))
+    assert gains_io.gains_loop(plain) is None
+    copied = tmp_path / "preset.json"  # a preset file given by path keeps its loop
+    copied.write_text(json.dumps(_data()))
+    assert gains_io.gains_loop(copied) == "robust"
+    assert options.resolve_loop(None, "tuned") == "robust"
+    assert options.resolve_loop("safe", "tuned") == "safe"
+    assert options.resolve_loop(None, "paper") == DEFAULT_LOOP
+    assert options.resolve_loop(None, str(plain)) == DEFAULT_LOOP
+    assert options.resolve_loop(None, None) == DEFAULT_LOOP
+    args = cli.build_parser().parse_args(["reproduce", "--gains", "tuned"])
+    assert args.loop is None  # resolved when the command runs, recorded in summary.json
 
 
 def test_unknown_preset_lists_the_valid_names():

@@ -53,7 +53,8 @@ def run(args) -> int:
     tuned_gains = options.gains_file(args.tuned, "--tuned") if args.tuned is not None else None
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
-    sc = get_scenario(args.scenario).with_loop(args.loop, args.max_force)
+    loop = options.resolve_loop(args.loop, args.gains)
+    sc = get_scenario(args.scenario).with_loop(loop, args.max_force)
     sc = sc.with_observation(args.observation)
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(

@@ -97,9 +97,10 @@ def add_loop(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--loop",
         choices=list(LOOPS),
-        default=DEFAULT_LOOP,
-        help="controller loop variant (default: %(default)s; 'paper' is the paper's ECTS "
-        "step, 'robust' also regulates the force in rotation-only runs)",
+        default=None,
+        help=f"controller loop variant (default: the one the gains' preset names, 'robust' for "
+        f"'tuned', else '{DEFAULT_LOOP}'; 'paper' is the paper's ECTS step, 'robust' also "
+        "regulates the force in rotation-only runs)",
     )
     p.add_argument(
         "--max-force",
@@ -109,6 +110,24 @@ def add_loop(p: argparse.ArgumentParser) -> None:
         help="slow the reference motion down as the measured force approaches N newtons "
         "(default: no limit, as in the paper)",
     )
+
+
+def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--gains") -> str:
+    """The loop to run: ``loop`` if given, else the one the gains' preset names
+    (`jaxident.gains_io.gains_loop`), else `jaxident.scenarios.DEFAULT_LOOP`.
+
+    Raises:
+      UsageError: for a gains file that cannot be read.
+    """
+    from jaxident import gains_io
+    from jaxident.scenarios import DEFAULT_LOOP
+
+    if loop is not None:
+        return loop
+    try:
+        return gains_io.gains_loop(gains) or DEFAULT_LOOP
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{option} {gains}: {e}; give {option} {GAINS_FILE}") from None
 
 
 def add_observation(p: argparse.ArgumentParser) -> None:

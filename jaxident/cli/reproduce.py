@@ -107,6 +107,7 @@ def run(args) -> int:
     from jaxident.trials import checked_trials
 
     gains = options.gains_file(args.gains, "--gains")
+    args.loop = options.resolve_loop(args.loop, args.gains)
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     scenarios = [

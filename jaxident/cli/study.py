@@ -145,7 +145,7 @@ def run_study(args) -> int:
         segment_s=args.segment_s,
         report_s=min(args.report_time, args.horizon),
         robot=None if robot is None else [str(robot), args.rod_site, args.surface_site],
-        loop=args.loop,
+        loop=options.resolve_loop(args.loop, args.gains),
         max_force=args.max_force,
         physics=args.physics,
         observation=args.observation,

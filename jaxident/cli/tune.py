@@ -143,7 +143,7 @@ def config_from_args(args) -> TuneConfig:
         truncate_every=args.truncate_every,
         checkpoint=args.checkpoint,
         loss=loss,
-        loop=args.loop,
+        loop=options.resolve_loop(args.loop, args.start_gains, "--start-gains"),
         max_force=args.max_force,
         physics=args.physics,
         observation=args.observation,

@@ -37,11 +37,11 @@ import jax
 import numpy as np
 
 from jaxident import gains_io, runner
-from jaxident.gains_io import PRESET_SCHEMA, gains_json
+from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
 from jaxident.plants.factory import make_plant
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, get_scenario
 from jaxident.stats import estimated
 from jaxident.trials import checked_trials
 from jaxident.types import Gains, paper_gains
@@ -80,6 +80,15 @@ def stage_seeds(stages=TUNE_STAGES) -> set[int]:
         seeds |= {s, s + VAL_SEED_OFFSET, s + TEST_SEED_OFFSET}
     return seeds
 
+
+# The loop the preset is shipped for (its file's ``loop``; `jaxident.gains_io.gains_loop`):
+# "robust", which keeps the force loop (15) on in rotation-only runs. With the
+# default loop the tuned gains let the force of a rotation-only run grow
+# unchecked, and about one trial in 2 000 then turns unstable (seeds 424242 and
+# 7: θ_k or ‖p_c − p̂_c‖ ends above its start); with "robust" none does, θ_k is
+# halved and ‖p_c − p̂_c‖ 5 % larger (docs/TUNING.md). The scenarios that
+# translate run the same loop either way.
+PRESET_LOOP = "robust"
 
 # The held-out evaluation: a seed that no tuning run with seed 0 draws from.
 HELDOUT = {
@@ -136,7 +145,8 @@ def heldout(
     settings: dict = HELDOUT,
     scenarios=SCENARIOS,
 ) -> tuple[dict, dict]:
-    """Every gain set on the same held-out trials of each scenario.
+    """Every gain set on the same held-out trials of each scenario, each with its
+    loop (``settings["loops"][name]``, default `DEFAULT_LOOP`).
 
     Returns:
       ``(rows, series)``: rows[gains][scenario] = means at the report time (and
@@ -152,9 +162,15 @@ def heldout(
         )
         runs.append((sc, trials))
     rows, series = {}, {}
+    loops = settings.get("loops", {})
     for gname, g in gains.items():
+        loop = loops.get(gname, DEFAULT_LOOP)
         results, _ = runner.run_scenarios(
-            plant, g, runs, Horizon(settings["horizon_s"]), chunk=settings["chunk"]
+            plant,
+            g,
+            [(sc.with_loop(loop), tr) for sc, tr in runs],
+            Horizon(settings["horizon_s"]),
+            chunk=settings["chunk"],
         )
         rows[gname], series[gname] = {}, {}
         for (sc, trials), (trace, finite) in zip(runs, results, strict=True):
@@ -253,9 +269,13 @@ def plot(path: Path, series: dict) -> None:
     plt.close(fig)
 
 
-def evaluate(plants, gains: dict[str, Gains], out: Path, settings: dict = HELDOUT) -> dict:
-    """`heldout` on each plant at each initial error; writes heldout.{json,md,png}."""
+def evaluate(
+    plants, gains: dict[str, Gains], out: Path, settings: dict = HELDOUT, loops=None
+) -> dict:
+    """`heldout` on each plant at each initial error, gain set ``g`` with loop
+    ``loops[g]`` (default `DEFAULT_LOOP`); writes heldout.{json,md,png}."""
     out.mkdir(parents=True, exist_ok=True)
+    settings = {**settings, "loops": {g: (loops or {}).get(g, DEFAULT_LOOP) for g in gains}}
     table, t0 = {}, time.perf_counter()
     for plant in plants:
         table[plant] = {}
@@ -310,13 +330,14 @@ def make(out: Path, plants) -> dict:
         start = ["--start-gains", str(stage / "tuned.json")]
     tuned = gains_io.load_gains(out / f"tune{len(TUNE_STAGES)}" / "tuned.json")
     gains = {"paper": paper_gains(), "tuned": tuned}
-    result = evaluate(plants, gains, out / "heldout")
+    result = evaluate(plants, gains, out / "heldout", loops={"tuned": PRESET_LOOP})
     preset = {
         "schema": PRESET_SCHEMA,
         "name": "tuned",
         "description": "one gain set for the three experiments, tuned by gradient on the "
         "analytic plant over randomized physics (docs/TUNING.md)",
         "gains": gains_json(tuned),
+        PRESET_LOOP_KEY: PRESET_LOOP,
         "made_by": {
             "command": "python -m jaxident.studies.preset make --out DIR",
             "tune": commands,
@@ -356,9 +377,10 @@ def main(argv=None) -> int:
         make(args.out, plants)
         return 0
     other = gains_io.load_gains(args.gains)
+    loops = {"tuned": gains_io.gains_loop(args.gains) or DEFAULT_LOOP}
     errors = tuple(float(e) for e in args.initial_errors.split(","))
     settings = {**HELDOUT, "initial_errors": errors}
-    result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings)
+    result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings, loops)
     print_bars(result, errors[0])
     return 0
 

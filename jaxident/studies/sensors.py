@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from jaxident import runner
-from jaxident.gains_io import load_preset
+from jaxident.gains_io import gains_loop, load_preset
 from jaxident.plants.factory import make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, get_scenario
 from jaxident.trials import checked_trials
 
 SCENARIOS = ("translational", "rotational", "simultaneous")
@@ -114,11 +114,13 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     horizon = Horizon(args.horizon, 10.0)
     gains, _ = load_preset(args.gains)
+    loop = gains_loop(args.gains) or DEFAULT_LOOP  # the preset's own loop ('robust' for tuned)
     result = {
         "plant": args.plant,
         "trials": args.trials,
         "seed": args.seed,
         "gains": args.gains,
+        "loop": loop,
         "scenarios": {},
     }
     t_all = time.perf_counter()
@@ -126,7 +128,7 @@ def main(argv=None) -> int:
         plant, ranges = make_plant(args.plant, None, n_sensors)
         runs = []
         for name in SCENARIOS:
-            sc = get_scenario(name)
+            sc = get_scenario(name).with_loop(loop)
             runs.append((sc, checked_trials(plant, ranges, sc, args.seed, args.trials)[0]))
         results, wall = runner.run_scenarios(plant, gains, runs, horizon)
         for (sc, _), (trace, finite) in zip(runs, results, strict=True):

@@ -25,11 +25,11 @@ from pathlib import Path
 import numpy as np
 
 from jaxident import runner
-from jaxident.gains_io import load_preset
+from jaxident.gains_io import gains_loop, load_preset
 from jaxident.plants.factory import make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.rollout import Horizon
-from jaxident.scenarios import OBSERVATIONS, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, OBSERVATIONS, get_scenario
 from jaxident.trials import checked_trials
 
 SCENARIOS = ("rotational", "simultaneous")
@@ -69,13 +69,23 @@ def shift(trace, trace0, finite: np.ndarray) -> dict:
     }
 
 
-def study(plant_name, gains, n_trials, seed, horizon_s, offsets, sensors=1, scenarios=SCENARIOS):
+def study(
+    plant_name,
+    gains,
+    n_trials,
+    seed,
+    horizon_s,
+    offsets,
+    sensors=1,
+    scenarios=SCENARIOS,
+    loop=DEFAULT_LOOP,
+):
     """All runs of the study in one batch; returns the JSON's ``"scenarios"`` dict."""
     plant, ranges = make_plant(plant_name, None, sensors)
     runs, keys = [], []
     for name in scenarios:
         for obs in OBSERVATIONS:
-            sc = get_scenario(name).with_observation(obs)
+            sc = get_scenario(name).with_loop(loop).with_observation(obs)
             for ell in offsets:
                 r = ranges.with_physics(line_offset=(ell, ell))
                 runs.append((sc, checked_trials(plant, r, sc, seed, n_trials)[0]))
@@ -129,9 +139,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     gains, _ = load_preset(args.gains)
+    loop = gains_loop(args.gains) or DEFAULT_LOOP  # the preset's own loop ('robust' for tuned)
     t0 = time.perf_counter()
     scenarios, wall = study(
-        args.plant, gains, args.trials, args.seed, args.horizon, OFFSETS_M, args.sensors
+        args.plant, gains, args.trials, args.seed, args.horizon, OFFSETS_M, args.sensors, loop=loop
     )
     result = {
         "plant": args.plant,
@@ -140,6 +151,7 @@ def main(argv=None) -> int:
         "horizon_s": args.horizon,
         "sensors": args.sensors,
         "gains": args.gains,
+        "loop": loop,
         "offsets_m": list(OFFSETS_M),
         "batch_wall_s": wall,
         "scenarios": scenarios,
