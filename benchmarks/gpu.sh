@@ -5,11 +5,12 @@
 # elsewhere, for the machine's Python), then:
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7, and --max-force 20 at 2 048 trials
+#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
 # Results land in ${OUT:-results}/gpu-<step>/.
 set -euo pipefail
-step=${1:?step: soak, soak2, speed or heldout}
+step=${1:?step: soak, soak2, soakp, speed or heldout}
 out=${OUT:-results}/gpu-$step
 mkdir -p "$out"
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -30,6 +31,10 @@ case $step in
       --out "$out/seed7" 2>&1 | tee "$out/soak7.log"
     python3 -m benchmarks.soak --plant mjx --trials 2048 --chunk 6144 --seed 424242 --mixed \
       --max-force 20 --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
+  soakp)
+    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
+      --gains tuned --scenarios rotational,simultaneous,translational \
+      --out "$out/preset424242" 2>&1 | tee "$out/soakp.log" ;;
   speed)
     python3 -m benchmarks.study_speed --trials 65536 --mjx-trials 16384 --cases study3,mjx \
       --out "$out" 2>&1 | tee "$out/speed.log" ;;

@@ -1,9 +1,9 @@
 """The MJX trials that diverged with the paper's loop (docs/STUDIES.md §1), at CI size.
 
 Seed 424242, drawn one by one as in the study: with the default `safe` loop
-every one stays finite, off its joint limits and ends with smaller errors
-than it started with; the paper's loop still diverges on one of them (so
-the test can fail).
+(the shipped preset: with its own loop, `robust`) every one stays finite,
+off its joint limits and ends with smaller errors than it started with; the
+paper's loop still diverges on one of them (so the test can fail).
 """
 
 import jax
@@ -13,8 +13,11 @@ import pytest
 
 import jaxident as ji
 from jaxident import runner
+from jaxident.gains_io import gains_loop, load_gains
 from jaxident.plants.mjx import MJXPlant
 from jaxident.report import LIMIT_HIT_MARGIN
+from jaxident.scenarios import DEFAULT_LOOP
+from jaxident.stats import estimated
 
 SEED = 424242
 ROTATIONAL = (0, 460, 797, 3789, 6676, 7852)  # 0: a trial that never failed
@@ -36,22 +39,26 @@ def plant():
     return MJXPlant.create()
 
 
-def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant):
+@pytest.mark.parametrize("gains", ["paper", "tuned"])
+def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant, gains):
+    """The paper's gains with the default loop; the shipped preset with its own loop."""
+    loop = gains_loop(gains) or DEFAULT_LOOP
     runs = [
-        (ji.get_scenario("rotational"), _draw(plant, ji.get_scenario("rotational"), ROTATIONAL)),
         (
-            ji.get_scenario("simultaneous"),
-            _draw(plant, ji.get_scenario("simultaneous"), SIMULTANEOUS),
-        ),
+            ji.get_scenario(name).with_loop(loop),
+            _draw(plant, ji.get_scenario(name), indices),
+        )
+        for name, indices in (("rotational", ROTATIONAL), ("simultaneous", SIMULTANEOUS))
     ]
-    out, _ = runner.run_scenarios(plant, ji.paper_gains(), runs, ji.Horizon(30.0))
+    out, _ = runner.run_scenarios(plant, load_gains(gains), runs, ji.Horizon(30.0))
+    # (The paper gains' simultaneous θ_t is not required here: the paper's loop
+    # biases it through (19), docs/STUDIES.md §1.5.)
     for (sc, _), (trace, finite) in zip(runs, out, strict=True):
+        names = [q for q in estimated(sc) if gains != "paper" or q != "theta_t"]
         assert finite.all(), f"{sc.name}: non-finite trials {np.nonzero(~finite)[0]}"
         margin = trace.limit_margin.min(axis=1)
         assert (margin >= LIMIT_HIT_MARGIN).all(), f"{sc.name}: joint-limit margins {margin}"
-        # (The paper gains' simultaneous θ_t ends above its start on average, biased
-        # by p̂_c through (19): docs/STUDIES.md §1.5; it is not required here.)
-        for name in ("theta_k", "pc_error"):
+        for name in names:
             x = getattr(trace, name)
             assert (x[:, -1] <= x[:, 0]).all(), f"{sc.name} {name}: {x[:, 0]} -> {x[:, -1]}"
 

@@ -92,15 +92,19 @@ def robot_file(path: Path | None, option: str = "--robot") -> Path | None:
 
 def add_loop(p: argparse.ArgumentParser) -> None:
     """``--loop {paper,safe,robust}`` and ``--max-force N`` (docs/ALGORITHM.md §2.5–2.6)."""
+    from jaxident import gains_io, presets
     from jaxident.scenarios import DEFAULT_LOOP, LOOPS
 
+    named = ", ".join(
+        f"'{loop}' for '{n}'" for n in presets.FILES if (loop := gains_io.gains_loop(n))
+    )
     p.add_argument(
         "--loop",
         choices=list(LOOPS),
         default=None,
-        help=f"controller loop variant (default: the one the gains' preset names, 'robust' for "
-        f"'tuned', else '{DEFAULT_LOOP}'; 'paper' is the paper's ECTS step, 'robust' also "
-        "regulates the force in rotation-only runs)",
+        help=f"controller loop variant (default: the one the gains' preset names ({named}), "
+        f"else '{DEFAULT_LOOP}'; 'paper' is the paper's ECTS step, 'robust' also regulates the "
+        "force in rotation-only runs)",
     )
     p.add_argument(
         "--max-force",
