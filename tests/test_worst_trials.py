@@ -79,3 +79,29 @@ def test_paper_loop_still_diverges_on_trial_460(plant):
     )
     peak = float(np.nanmax(np.asarray(trace.qdot_peak)[0]))
     assert not finite[0] or peak > DIVERGED_QDOT, f"peak |q̇| {peak} rad/s"
+
+
+# Translation on the MJX plant (docs/STUDIES.md §1.8): the hinge's transmitted
+# torque, read as a lever arm by the paper's observation (12), walks p̂_c away
+# from its start in a third of the trials; the robust observation does not.
+TRANSLATIONAL_TRIALS = 8  # seed 0
+
+
+def _translational(plant, observation):
+    sc = ji.get_scenario("translational").with_observation(observation)
+    trials = ji.sample_trials(0, TRANSLATIONAL_TRIALS, plant.trial_ranges(), 0.15, True, False)
+    trace, finite, _ = runner.run(plant, ji.paper_gains(), trials, sc, ji.Horizon(30.0))
+    assert np.asarray(finite).all()
+    pc = np.asarray(trace.pc_error)
+    return pc[:, 0], pc[:, -1]
+
+
+def test_robust_observation_keeps_the_translational_joint_estimate_below_its_start(plant):
+    start, end = _translational(plant, "robust")
+    assert (end <= start).all(), f"{start} -> {end}"
+
+
+@pytest.mark.xfail(strict=True, reason="open: issue 17, docs/STUDIES.md §1.8")
+def test_paper_observation_keeps_the_translational_joint_estimate_below_its_start(plant):
+    start, end = _translational(plant, "paper")
+    assert (end <= start).all(), f"{start} -> {end}"
