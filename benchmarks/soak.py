@@ -21,7 +21,7 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import runner, stats
-from jaxident.gains_io import gains_loop, load_gains
+from jaxident.gains_io import load_gains, loop_for
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.physics import PHYSICS
 from jaxident.plants.factory import make_plant
@@ -97,7 +97,7 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     plant, ranges = make_plant(args.plant, None, 1, physics=args.physics)
     gains = load_gains(args.gains)
-    args.loop = args.loop or gains_loop(args.gains) or DEFAULT_LOOP
+    args.loop = args.loop or loop_for(args.gains)
     horizon = Horizon(args.horizon)
     rows = {}
     t_all = time.perf_counter()

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxident import presets
-from jaxident.scenarios import LOOPS
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS
 from jaxident.types import Gains, paper_gains
 
 # The schema of a preset file (`jaxident.presets`); a file that names another
@@ -126,6 +126,12 @@ def gains_loop(source: str | Path | None) -> str | None:
             return None
         data = check_preset(data)
     return None if data is None else data.get(PRESET_LOOP_KEY)
+
+
+def loop_for(source: str | Path | None) -> str:
+    """The loop to run the gains of ``source`` with: the one its preset names
+    (`gains_loop`), else `jaxident.scenarios.DEFAULT_LOOP`."""
+    return gains_loop(source) or DEFAULT_LOOP
 
 
 def load_gains(path: str | Path | None) -> Gains:

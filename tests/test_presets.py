@@ -117,6 +117,7 @@ def test_a_preset_runs_with_its_own_loop_unless_told_otherwise(tmp_path):
     copied = tmp_path / "preset.json"  # a preset file given by path keeps its loop
     copied.write_text(json.dumps(_data()))
     assert gains_io.gains_loop(copied) == "robust"
+    assert gains_io.loop_for("tuned") == "robust" and gains_io.loop_for(plain) == DEFAULT_LOOP
     assert options.resolve_loop(None, "tuned") == "robust"
     assert options.resolve_loop("safe", "tuned") == "safe"
     assert options.resolve_loop(None, "paper") == DEFAULT_LOOP

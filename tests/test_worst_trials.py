@@ -13,10 +13,9 @@ import pytest
 
 import jaxident as ji
 from jaxident import runner
-from jaxident.gains_io import gains_loop, load_gains
+from jaxident.gains_io import load_gains, loop_for
 from jaxident.plants.mjx import MJXPlant
 from jaxident.report import LIMIT_HIT_MARGIN
-from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.stats import estimated
 
 SEED = 424242
@@ -42,7 +41,7 @@ def plant():
 @pytest.mark.parametrize("gains", ["paper", "tuned"])
 def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant, gains):
     """The paper's gains with the default loop; the shipped preset with its own loop."""
-    loop = gains_loop(gains) or DEFAULT_LOOP
+    loop = loop_for(gains)
     runs = [
         (
             ji.get_scenario(name).with_loop(loop),

@@ -117,19 +117,18 @@ def add_loop(p: argparse.ArgumentParser) -> None:
 
 
 def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--gains") -> str:
-    """The loop to run: ``loop`` if given, else the one the gains' preset names
-    (`jaxident.gains_io.gains_loop`), else `jaxident.scenarios.DEFAULT_LOOP`.
+    """The loop to run: ``loop`` if given, else `jaxident.gains_io.loop_for` the gains
+    (the one their preset names, else `jaxident.scenarios.DEFAULT_LOOP`).
 
     Raises:
       UsageError: for a gains file that cannot be read.
     """
     from jaxident import gains_io
-    from jaxident.scenarios import DEFAULT_LOOP
 
     if loop is not None:
         return loop
     try:
-        return gains_io.gains_loop(gains) or DEFAULT_LOOP
+        return gains_io.loop_for(gains)
     except (OSError, ValueError) as e:
         raise UsageError(f"{option} {gains}: {e}; give {option} {GAINS_FILE}") from None
 

@@ -377,7 +377,7 @@ def main(argv=None) -> int:
         make(args.out, plants)
         return 0
     other = gains_io.load_gains(args.gains)
-    loops = {"tuned": gains_io.gains_loop(args.gains) or DEFAULT_LOOP}
+    loops = {"tuned": gains_io.loop_for(args.gains)}
     errors = tuple(float(e) for e in args.initial_errors.split(","))
     settings = {**HELDOUT, "initial_errors": errors}
     result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings, loops)

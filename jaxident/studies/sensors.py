@@ -24,12 +24,12 @@ from pathlib import Path
 import numpy as np
 
 from jaxident import runner
-from jaxident.gains_io import gains_loop, load_preset
+from jaxident.gains_io import load_preset, loop_for
 from jaxident.plants.factory import make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, get_scenario
+from jaxident.scenarios import get_scenario
 from jaxident.trials import checked_trials
 
 SCENARIOS = ("translational", "rotational", "simultaneous")
@@ -114,7 +114,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     horizon = Horizon(args.horizon, 10.0)
     gains, _ = load_preset(args.gains)
-    loop = gains_loop(args.gains) or DEFAULT_LOOP  # the preset's own loop ('robust' for tuned)
+    loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
     result = {
         "plant": args.plant,
         "trials": args.trials,

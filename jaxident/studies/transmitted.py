@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from jaxident import runner
-from jaxident.gains_io import gains_loop, load_preset
+from jaxident.gains_io import load_preset, loop_for
 from jaxident.plants.factory import make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.rollout import Horizon
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     gains, _ = load_preset(args.gains)
-    loop = gains_loop(args.gains) or DEFAULT_LOOP  # the preset's own loop ('robust' for tuned)
+    loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
     t0 = time.perf_counter()
     scenarios, wall = study(
         args.plant, gains, args.trials, args.seed, args.horizon, OFFSETS_M, args.sensors, loop=loop
