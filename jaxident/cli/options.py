@@ -92,19 +92,17 @@ def robot_file(path: Path | None, option: str = "--robot") -> Path | None:
 
 def add_loop(p: argparse.ArgumentParser) -> None:
     """``--loop {paper,safe,robust}`` and ``--max-force N`` (docs/ALGORITHM.md §2.5–2.6)."""
-    from jaxident import gains_io, presets
     from jaxident.scenarios import DEFAULT_LOOP, LOOPS
 
-    named = ", ".join(
-        f"'{loop}' for '{n}'" for n in presets.FILES if (loop := gains_io.gains_loop(n))
-    )
+    # (The help names no preset's loop: reading the preset files here would
+    # load gains, and start JAX, on every command line, --help included.)
     p.add_argument(
         "--loop",
         choices=list(LOOPS),
         default=None,
-        help=f"controller loop variant (default: the one the gains' preset names ({named}), "
-        f"else '{DEFAULT_LOOP}'; 'paper' is the paper's ECTS step, 'robust' also regulates the "
-        "force in rotation-only runs)",
+        help="controller loop variant (default: the one the gains' preset file names, "
+        f"else '{DEFAULT_LOOP}'; docs/TUNING.md; 'paper' is the paper's ECTS step, 'robust' "
+        "also regulates the force in rotation-only runs)",
     )
     p.add_argument(
         "--max-force",
