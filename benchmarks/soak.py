@@ -24,7 +24,7 @@ from jaxident import runner, stats
 from jaxident.gains_io import load_gains, loop_for
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.physics import PHYSICS
-from jaxident.plants.factory import make_plant
+from jaxident.plants.factory import default_observation, make_plant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATIONS, get_scenario
 from jaxident.trials import sample_trials
@@ -89,7 +89,10 @@ def main(argv=None) -> int:
     )
     p.add_argument("--max-force", type=float, default=None)
     p.add_argument(
-        "--observation", default="paper", choices=sorted(OBSERVATIONS), help="filter observation"
+        "--observation",
+        default=None,
+        choices=sorted(OBSERVATIONS),
+        help="filter observation (default: the plant's joint, `default_observation`)",
     )
     p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))
@@ -98,6 +101,7 @@ def main(argv=None) -> int:
     plant, ranges = make_plant(args.plant, None, 1, physics=args.physics)
     gains = load_gains(args.gains)
     args.loop = args.loop or loop_for(args.gains)
+    args.observation = args.observation or default_observation(args.plant)
     horizon = Horizon(args.horizon)
     rows = {}
     t_all = time.perf_counter()

@@ -24,6 +24,7 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
     assert summary["scenarios"]["translational"]["theta_k"] is None
     assert "| simultaneous |" in (tmp_path / "summary.md").read_text()
     assert summary["loop"] == "safe"  # the paper's gains run the default loop
+    assert summary["observation"] == "paper"  # the model of the analytic plant's joint
     # The numbers are the runner's for the same trials (last sample: the run is short).
     sc = ji.get_scenario("rotational")
     trials = ji.sample_trials(0, 2, estimate_t=False, estimate_k=True)

@@ -12,6 +12,7 @@ import pytest
 
 from jaxident import cli, gains_io, presets
 from jaxident.cli import options
+from jaxident.plants.factory import JOINT_OBSERVATION
 from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.studies import preset as study
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
@@ -66,6 +67,9 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
     assert settings["seed"] not in study.stage_seeds()
     assert study.stage_seeds() >= {0, VAL_SEED_OFFSET, TEST_SEED_OFFSET}
     loops = settings.pop("loops")
+    # Each plant's rows were made with the observation model of its joint (--observation's default).
+    plants = data["heldout"]["table"]
+    assert settings.pop("observations") == {p: JOINT_OBSERVATION[p] for p in plants}
     assert settings == {**study.HELDOUT, "initial_errors": list(study.HELDOUT["initial_errors"])}
     # The table was made with the loop the preset is shipped for (the paper's gains: the default).
     assert loops == {"paper": DEFAULT_LOOP, "tuned": data["loop"]}

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from jaxident.cli import main as cli_main
+from jaxident.cli import options
+from jaxident.plants.factory import default_observation
 from jaxident.scenarios import ROTATIONAL, ScenarioData, axis_observation
 from jaxident.studies import transmitted
 from jaxident.types import paper_gains
@@ -35,6 +37,18 @@ def test_cli_refuses_an_unknown_observation_model(capsys):
     with pytest.raises(SystemExit):
         cli_main(["reproduce", "--observation", "exact"])
     assert "invalid choice: 'exact'" in capsys.readouterr().err
+
+
+def test_the_default_observation_is_the_model_of_the_plants_joint():
+    """The analytic plant's joint is the paper's point contact; the MJX plant's a
+    hinge, which transmits torque normal to k (docs/STUDIES.md §1.8)."""
+    assert default_observation("analytic") == "paper"
+    assert default_observation("mjx") == "robust"
+    assert options.resolve_observation(None, "mjx") == "robust"
+    assert options.resolve_observation("paper", "mjx") == "paper"
+    assert options.resolve_observation(None, "analytic") == "paper"
+    with pytest.raises(ValueError, match="unknown plant 'pr2'; choose one of analytic, mjx"):
+        default_observation("pr2")
 
 
 @pytest.mark.slow  # 4 runs × 8 rotational trials × 90 s on the analytic plant: ~1.5 min

@@ -1,9 +1,10 @@
 """The MJX trials that diverged with the paper's loop (docs/STUDIES.md §1), at CI size.
 
 Seed 424242, drawn one by one as in the study: with the default `safe` loop
-(the shipped preset: with its own loop, `robust`) every one stays finite,
-off its joint limits and ends with smaller errors than it started with; the
-paper's loop still diverges on one of them (so the test can fail).
+(the shipped preset: with its own loop, `robust`) and the plant's default
+observation model every one stays finite, off its joint limits and ends with
+smaller errors than it started with; the paper's loop still diverges on one of
+them (so the test can fail).
 """
 
 import jax
@@ -14,11 +15,13 @@ import pytest
 import jaxident as ji
 from jaxident import runner
 from jaxident.gains_io import load_gains, loop_for
+from jaxident.plants.factory import default_observation
 from jaxident.plants.mjx import MJXPlant
 from jaxident.report import LIMIT_HIT_MARGIN
 from jaxident.stats import estimated
 
 SEED = 424242
+OBSERVATION = default_observation("mjx")  # what `--plant mjx` runs: "robust"
 ROTATIONAL = (0, 460, 797, 3789, 6676, 7852)  # 0: a trial that never failed
 SIMULTANEOUS = (1688, 3789, 6676, 7795)
 
@@ -44,7 +47,7 @@ def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant, gai
     loop = loop_for(gains)
     runs = [
         (
-            ji.get_scenario(name).with_loop(loop),
+            ji.get_scenario(name).with_loop(loop).with_observation(OBSERVATION),
             _draw(plant, ji.get_scenario(name), indices),
         )
         for name, indices in (("rotational", ROTATIONAL), ("simultaneous", SIMULTANEOUS))
@@ -82,7 +85,8 @@ def test_paper_loop_still_diverges_on_trial_460(plant):
 
 # Translation on the MJX plant (docs/STUDIES.md §1.8): the hinge's transmitted
 # torque, read as a lever arm by the paper's observation (12), walks p̂_c away
-# from its start in a third of the trials; the robust observation does not.
+# from its start in a third of the trials; the robust observation, the MJX
+# plant's default for that reason, does not.
 TRANSLATIONAL_TRIALS = 8  # seed 0
 
 
@@ -95,12 +99,14 @@ def _translational(plant, observation):
     return pc[:, 0], pc[:, -1]
 
 
-def test_robust_observation_keeps_the_translational_joint_estimate_below_its_start(plant):
-    start, end = _translational(plant, "robust")
+def test_default_observation_keeps_the_translational_joint_estimate_below_its_start(plant):
+    assert OBSERVATION == "robust"
+    start, end = _translational(plant, OBSERVATION)
     assert (end <= start).all(), f"{start} -> {end}"
 
 
-@pytest.mark.xfail(strict=True, reason="open: issue 17, docs/STUDIES.md §1.8")
-def test_paper_observation_keeps_the_translational_joint_estimate_below_its_start(plant):
+def test_paper_observation_walks_the_translational_joint_estimate_away(plant):
+    """Why the MJX plant's default is not the paper's model (if this stops failing
+    on these trials, revisit `JOINT_OBSERVATION`)."""
     start, end = _translational(plant, "paper")
-    assert (end <= start).all(), f"{start} -> {end}"
+    assert (end > start).any(), f"{start} -> {end}"

@@ -54,6 +54,7 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     loop = options.resolve_loop(args.loop, args.gains)
+    args.observation = options.resolve_observation(args.observation, args.plant)
     sc = get_scenario(args.scenario).with_loop(loop, args.max_force)
     sc = sc.with_observation(args.observation)
     robot = options.robot_file(args.robot)

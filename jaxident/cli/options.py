@@ -132,17 +132,26 @@ def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--ga
 
 
 def add_observation(p: argparse.ArgumentParser) -> None:
-    """``--observation {paper,robust}`` (docs/ALGORITHM.md §2.8)."""
+    """``--observation {paper,robust}``, default: the plant's joint (docs/ALGORITHM.md §2.8)."""
     from jaxident.scenarios import OBSERVATIONS
 
     p.add_argument(
         "--observation",
         choices=list(OBSERVATIONS),
-        default="paper",
-        help="observation model of the joint-location filter (default: %(default)s, eq. (12); "
-        "'robust' uses only the torque about k, which a hinge cannot transmit, so a line "
-        "contact does not bias the estimate off the axis; docs/ALGORITHM.md §2.8)",
+        default=None,
+        help="observation model of the joint-location filter (default: the one that matches "
+        "the plant's joint: 'paper', eq. (12), on the analytic plant, whose joint is the "
+        "paper's point contact; 'robust' on mjx, whose hinge transmits torque normal to k: "
+        "it uses only the torque about k, which a hinge cannot transmit; docs/ALGORITHM.md §2.8)",
     )
+
+
+def resolve_observation(observation: str | None, plant: str) -> str:
+    """The observation model to run: ``observation`` if given, else the one that
+    matches plant ``plant``'s joint (`jaxident.plants.factory.default_observation`)."""
+    from jaxident.plants.factory import default_observation
+
+    return observation if observation is not None else default_observation(plant)
 
 
 def read_json_file(path: Path, option: str, what: str) -> Any:

@@ -108,6 +108,7 @@ def run(args) -> int:
 
     gains = options.gains_file(args.gains, "--gains")
     args.loop = options.resolve_loop(args.loop, args.gains)
+    args.observation = options.resolve_observation(args.observation, args.plant)
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     scenarios = [

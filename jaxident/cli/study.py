@@ -148,7 +148,7 @@ def run_study(args) -> int:
         loop=options.resolve_loop(args.loop, args.gains),
         max_force=args.max_force,
         physics=args.physics,
-        observation=args.observation,
+        observation=options.resolve_observation(args.observation, args.plant),
     )
     t0 = time.perf_counter()
     summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))

@@ -146,7 +146,7 @@ def config_from_args(args) -> TuneConfig:
         loop=options.resolve_loop(args.loop, args.start_gains, "--start-gains"),
         max_force=args.max_force,
         physics=args.physics,
-        observation=args.observation,
+        observation=options.resolve_observation(args.observation, args.plant),
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,

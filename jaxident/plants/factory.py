@@ -7,6 +7,26 @@ from jaxident.plants.base import Plant
 from jaxident.trials import TrialRanges
 
 PLANTS = ("analytic", "mjx")
+# The joint-location filter's observation model that matches each plant's joint
+# (``--observation``'s default; docs/ALGORITHM.md §2.8). The analytic plant's
+# joint is the paper's point contact, which transmits no torque: all three rows
+# of (12) hold. The MJX plant's joint is a real hinge (and slide), which
+# transmits every torque normal to k, as any robot's object does: only the
+# torque about k is free of it ("robust"). With the paper's model on MJX, that
+# torque is read as a lever arm, and in translation p̂_c ends farther from p_c
+# than it started in a third of the trials (docs/STUDIES.md §1.8).
+JOINT_OBSERVATION = {"analytic": "paper", "mjx": "robust"}
+
+
+def default_observation(plant: str) -> str:
+    """The observation model that matches plant ``plant``'s joint (`JOINT_OBSERVATION`).
+
+    Raises:
+      ValueError: for an unknown plant.
+    """
+    if plant not in JOINT_OBSERVATION:
+        raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
+    return JOINT_OBSERVATION[plant]
 
 
 def make_plant(

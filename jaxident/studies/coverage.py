@@ -41,7 +41,7 @@ import numpy as np
 
 from jaxident import controller, kalman, stats, uncertainty
 from jaxident.geometry import plane_basis, unit
-from jaxident.plants.factory import make_plant
+from jaxident.plants.factory import default_observation, make_plant
 from jaxident.rollout import errors_now, initial_carry, joint_location_error
 from jaxident.scenarios import OBSERVATIONS, get_scenario
 from jaxident.trials import checked_trials
@@ -205,7 +205,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--horizon", type=float, default=25.0)
     p.add_argument("--sigma0", type=float, default=SIGMA0_M, help="prior std per axis [m]")
-    p.add_argument("--observation", default="paper", choices=list(OBSERVATIONS))
+    p.add_argument(
+        "--observation",
+        default=None,
+        choices=list(OBSERVATIONS),
+        help="filter observation (default: the plant's joint, `default_observation`)",
+    )
     p.add_argument("--scenarios", default=",".join(SCENARIOS))
     p.add_argument("--plant", default="analytic", choices=("analytic", "mjx"))
     p.add_argument("--out", type=Path, default=Path("results/coverage"))
@@ -215,9 +220,8 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     names = tuple(s for s in args.scenarios.split(",") if s)
-    result = run(
-        args.trials, args.seed, args.horizon, args.sigma0, args.observation, names, args.plant
-    )
+    observation = args.observation or default_observation(args.plant)
+    result = run(args.trials, args.seed, args.horizon, args.sigma0, observation, names, args.plant)
     result["wall_s"] = time.perf_counter() - t0
     (args.out / "coverage.json").write_text(json.dumps(result, indent=2, allow_nan=False))
     print(markdown(result))

@@ -38,7 +38,7 @@ import numpy as np
 
 from jaxident import gains_io, runner
 from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
-from jaxident.plants.factory import make_plant
+from jaxident.plants.factory import JOINT_OBSERVATION, default_observation, make_plant
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, get_scenario
@@ -146,7 +146,8 @@ def heldout(
     scenarios=SCENARIOS,
 ) -> tuple[dict, dict]:
     """Every gain set on the same held-out trials of each scenario, each with its
-    loop (``settings["loops"][name]``, default `DEFAULT_LOOP`).
+    loop (``settings["loops"][name]``, default `DEFAULT_LOOP`) and the observation
+    model of the plant's joint (`default_observation`, as ``--observation``'s default).
 
     Returns:
       ``(rows, series)``: rows[gains][scenario] = means at the report time (and
@@ -155,8 +156,9 @@ def heldout(
     """
     plant, ranges = make_plant(plant_name, physics=settings["physics"])
     runs = []
+    observation = default_observation(plant_name)
     for name in scenarios:
-        sc = get_scenario(name)
+        sc = get_scenario(name).with_observation(observation)
         trials, _ = checked_trials(
             plant, ranges, sc, settings["seed"], settings["trials"], initial_error
         )
@@ -273,9 +275,14 @@ def evaluate(
     plants, gains: dict[str, Gains], out: Path, settings: dict = HELDOUT, loops=None
 ) -> dict:
     """`heldout` on each plant at each initial error, gain set ``g`` with loop
-    ``loops[g]`` (default `DEFAULT_LOOP`); writes heldout.{json,md,png}."""
+    ``loops[g]`` (default `DEFAULT_LOOP`), each plant with the observation model of
+    its joint (`JOINT_OBSERVATION`); writes heldout.{json,md,png}."""
     out.mkdir(parents=True, exist_ok=True)
-    settings = {**settings, "loops": {g: (loops or {}).get(g, DEFAULT_LOOP) for g in gains}}
+    settings = {
+        **settings,
+        "loops": {g: (loops or {}).get(g, DEFAULT_LOOP) for g in gains},
+        "observations": {p: JOINT_OBSERVATION[p] for p in plants},
+    }
     table, t0 = {}, time.perf_counter()
     for plant in plants:
         table[plant] = {}

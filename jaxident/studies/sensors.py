@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
-from jaxident.plants.factory import make_plant
+from jaxident.plants.factory import default_observation, make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
@@ -115,12 +115,14 @@ def main(argv=None) -> int:
     horizon = Horizon(args.horizon, 10.0)
     gains, _ = load_preset(args.gains)
     loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
+    observation = default_observation(args.plant)  # the model of the plant's joint
     result = {
         "plant": args.plant,
         "trials": args.trials,
         "seed": args.seed,
         "gains": args.gains,
         "loop": loop,
+        "observation": observation,
         "scenarios": {},
     }
     t_all = time.perf_counter()
@@ -128,7 +130,7 @@ def main(argv=None) -> int:
         plant, ranges = make_plant(args.plant, None, n_sensors)
         runs = []
         for name in SCENARIOS:
-            sc = get_scenario(name).with_loop(loop)
+            sc = get_scenario(name).with_loop(loop).with_observation(observation)
             runs.append((sc, checked_trials(plant, ranges, sc, args.seed, args.trials)[0]))
         results, wall = runner.run_scenarios(plant, gains, runs, horizon)
         for (sc, _), (trace, finite) in zip(runs, results, strict=True):
