@@ -8,7 +8,8 @@
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
-# Results land in ${OUT:-results}/gpu-<step>/.
+# Results land in ${OUT:-results}/gpu-<step>/. Every step runs the plant's default observation
+# model (`robust` on MJX, docs/ALGORITHM.md §2.8); soak.json records it.
 set -euo pipefail
 step=${1:?step: soak, soak2, soakp, speed or heldout}
 out=${OUT:-results}/gpu-$step
