@@ -89,6 +89,13 @@ def main(argv=None) -> int:
     )
     p.add_argument("--max-force", type=float, default=None)
     p.add_argument(
+        "--limit-stop",
+        type=float,
+        default=None,
+        help="slow the reference near a joint limit within this fraction of the range "
+        "(`Scenario.limit_stop`; default: off)",
+    )
+    p.add_argument(
         "--observation",
         default=None,
         choices=sorted(OBSERVATIONS),
@@ -109,6 +116,7 @@ def main(argv=None) -> int:
     batch = {}
     for name in names:
         sc = get_scenario(name).with_loop(args.loop, args.max_force)
+        sc = sc.with_limit_stop(args.limit_stop)
         sc = sc.with_observation(args.observation)
         trials = sample_trials(
             args.seed,
@@ -169,6 +177,7 @@ def main(argv=None) -> int:
                 loop=args.loop,
                 mixed=args.mixed,
                 max_force=args.max_force,
+                limit_stop=args.limit_stop,
                 observation=args.observation,
                 physics=args.physics,
                 gains=str(args.gains) if args.gains else "paper",

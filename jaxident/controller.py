@@ -55,6 +55,32 @@ def force_limit_scale(f: Array, max_force) -> Array:
     return jnp.where(finite, smoothstep((0.9 * limit - f_max) / (0.3 * limit)), 1.0)
 
 
+# Where the joint-limit slow-down stops the reference motion: 1 % of the joint's
+# range from its limit, ten times the margin counted as a hit (LIMIT_HIT_MARGIN).
+LIMIT_STOP_MARGIN = 0.01
+
+
+def limit_stop_scale(qdot_ff: Array, q: Array, q_lo: Array, q_hi: Array, width) -> Array:
+    """Factor in [0, 1] on the feedforward references near a joint limit.
+
+    ``qdot_ff``: the joint velocities the feedforward twist alone would command.
+    Each joint that it moves towards its nearer limit contributes a smoothstep of
+    its margin (fraction of its range) from 1 at ``width`` down to 0 at
+    `LIMIT_STOP_MARGIN`; the factor is the smallest. Joints moved away from their
+    limit, joints without limits, and a width ≤ 0 (off) give 1. The feedback (the
+    PI loops) is not scaled.
+    """
+    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
+    lo = jnp.where(finite, q_lo, -1.0)
+    hi = jnp.where(finite, q_hi, 1.0)
+    margin = jnp.minimum(q - lo, hi - q) / (hi - lo)
+    toward = jnp.where(q > 0.5 * (lo + hi), qdot_ff > 0, qdot_ff < 0)
+    on = jnp.asarray(width) > 0
+    w = jnp.where(on, width, 1.0)
+    s = smoothstep((margin - LIMIT_STOP_MARGIN) / (w - LIMIT_STOP_MARGIN))
+    return jnp.where(on, jnp.min(jnp.where(finite & toward, s, 1.0)), 1.0)
+
+
 def step(
     gains: Gains, state: CtrlState, meas: Measurement, scenario: Scenario, dt: float
 ) -> tuple[CtrlState, Array]:
@@ -112,6 +138,32 @@ def step(
         w_phase = jnp.sin(omega * ratio * state.time)
     if scenario.max_force is not None:
         scale = force_limit_scale(meas.f, scenario.max_force)
+        phase, w_phase = phase * scale, w_phase * scale
+    if scenario.limit_stop is not None:  # static None: nothing compiled
+        # The feedforward twist alone through the same ECTS step (no null-space
+        # term): which joints it drives, and how fast, towards their limits.
+        v_ff = jnp.concatenate(
+            [
+                jnp.zeros(6, meas.f.dtype),
+                mm(meas.R2, state.t_hat_e2) * (scenario.v_amp * phase) * scenario.translate,
+                mm(meas.R2, state.k_hat_e2) * (scenario.w_amp * w_phase) * scenario.rotate,
+            ]
+        )
+        qdot_ff = ects.ects_step(
+            gains.alpha,
+            gains.damping,
+            0.0,
+            p_hat - meas.p1,
+            p_hat - meas.p2,
+            meas.J,
+            v_ff,
+            meas.q,
+            meas.q_lo,
+            meas.q_hi,
+            null_eps=scenario.null_eps,
+            limit_width=scenario.limit_width,
+        )
+        scale = limit_stop_scale(qdot_ff, meas.q, meas.q_lo, meas.q_hi, scenario.limit_stop)
         phase, w_phase = phase * scale, w_phase * scale
     v_d = scenario.v_amp * phase
     w_d = scenario.w_amp * w_phase

@@ -45,6 +45,12 @@ class Scenario:
         only translate or only rotate.
       loop: name of the loop variant these flags came from (see `LOOPS`);
         the defaults are the ``"safe"`` loop.
+      limit_stop: if set (a fraction of the range, e.g. 0.05), the feedforward
+        references v_d and ω_d are slowed as a joint that they move towards its
+        nearer limit comes within that fraction of its range, down to a stop
+        at `jaxident.controller.LIMIT_STOP_MARGIN` (docs/STUDIES.md §1.5: the wrist that the
+        rotation's sweep drives onto its limit, which the joint weighting
+        cannot spare). None (default): off, as in the paper.
       observation: the joint-location filter's observation model (see
         `OBSERVATIONS`): ``"paper"`` (default), all three rows of (12);
         ``"robust"``, only the torque about k̂, which a hinge cannot transmit
@@ -65,6 +71,15 @@ class Scenario:
     w_freq_ratio: float = 2.0
     loop: str = "safe"
     observation: str = "paper"
+    limit_stop: float | None = None
+
+    def with_limit_stop(self, width: float | None) -> Scenario:
+        """This scenario with the joint-limit slow-down of ``width`` (None: off)."""
+        if width is not None and not 0 < width < 0.5:
+            raise ValueError(
+                f"limit_stop must be a fraction of the joint range in (0, 0.5) or None, got {width}"
+            )
+        return dataclasses.replace(self, limit_stop=width)
 
     def with_observation(self, observation: str) -> Scenario:
         """This scenario with the joint-location observation model ``observation``."""
@@ -143,6 +158,8 @@ class ScenarioData(NamedTuple):
     max_force: jax.Array  # inf: no limit
     limit_width: jax.Array  # 0: no joint weighting
     w_freq_ratio: jax.Array
+    # width of the joint-limit slow-down, 0 where off; None where no trial uses it
+    limit_stop: jax.Array | None
     # bool: observation "robust"; None where no trial uses it, so that a batch of
     # the paper's model compiles exactly the paper's filter (no leaves: vmap skips it).
     axis_observation: jax.Array | None
@@ -171,10 +188,18 @@ class ScenarioData(NamedTuple):
                 np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
             ),
             w_freq_ratio=rep("w_freq_ratio", np.float32),
+            limit_stop=_widths_or_none(
+                np.repeat([sc.limit_stop or 0.0 for sc in scenarios], counts)
+            ),
             axis_observation=_flags_or_none(
                 np.repeat([sc.observation == "robust" for sc in scenarios], counts)
             ),
         )
+
+
+def _widths_or_none(widths: np.ndarray):
+    """The per-trial widths as an array, or None if all are 0 (off)."""
+    return jnp.asarray(widths.astype(np.float32)) if widths.any() else None
 
 
 def _flags_or_none(flags: np.ndarray):

@@ -34,7 +34,7 @@ SETTINGS = "settings.json"
 VERSION = 1
 # Settings a study recorded before they existed had, implicitly (a resume
 # compares against these): the default physics (docs/ALGORITHM.md §3).
-LEGACY_SETTINGS = {"physics": "default", "observation": "paper"}
+LEGACY_SETTINGS = {"physics": "default", "observation": "paper", "limit_stop": None}
 
 # Largest chunk `--chunk auto` picks, per plant and backend (trials per call,
 # all devices together). Throughput stops growing well before memory runs out
@@ -76,11 +76,13 @@ def _backend() -> str:
 
 
 def scenario_of(settings: dict, name: str):
-    """The `Scenario` ``name`` with the study's loop, force limit and observation model."""
+    """The `Scenario` ``name`` with the study's loop, force limit, observation model
+    and joint-limit slow-down."""
     return (
         get_scenario(name)
         .with_loop(settings.get("loop", DEFAULT_LOOP), settings.get("max_force"))
         .with_observation(settings.get("observation", "paper"))
+        .with_limit_stop(settings.get("limit_stop"))
     )
 
 
@@ -104,11 +106,14 @@ def settings_for(
     max_force: float | None = None,
     physics: str = "default",
     observation: str = "paper",
+    limit_stop: float | None = None,
 ) -> dict:
     """Every setting a study's results depend on, as JSON data (``chunk`` None: auto)."""
     get_physics(physics)
     for name in scenarios:
-        get_scenario(name).with_loop(loop, max_force).with_observation(observation)
+        get_scenario(name).with_loop(loop, max_force).with_observation(observation).with_limit_stop(
+            limit_stop
+        )
     horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
     n_rec, _ = horizon.layout(dt)
     segment_s = default_segment_s(plant) if segment_s is None else segment_s
@@ -124,6 +129,7 @@ def settings_for(
         "max_force": None if max_force is None else float(max_force),
         "physics": physics,
         "observation": observation,
+        "limit_stop": None if limit_stop is None else float(limit_stop),
         "scenarios": list(scenarios),
         "trials": int(trials),
         "seed": int(seed),

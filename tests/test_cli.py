@@ -25,6 +25,7 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
     assert "| simultaneous |" in (tmp_path / "summary.md").read_text()
     assert summary["loop"] == "safe"  # the paper's gains run the default loop
     assert summary["observation"] == "paper"  # the model of the analytic plant's joint
+    assert summary["limit_stop"] is None  # the joint-limit slow-down is off by default
     # The numbers are the runner's for the same trials (last sample: the run is short).
     sc = ji.get_scenario("rotational")
     trials = ji.sample_trials(0, 2, estimate_t=False, estimate_k=True)
@@ -65,3 +66,9 @@ def test_reproduce_reports_at_another_time(tmp_path, capsys):
     # Beyond the horizon: a one-line error naming the fix.
     assert cli.main([*args, "--report-at", "2", "--out", str(tmp_path / "b")]) == 2
     assert "raise --horizon or lower --report-at" in capsys.readouterr().err
+
+
+def test_limit_stop_must_be_a_fraction_of_the_range(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["reproduce", "--limit-stop", "5"])
+    assert "must be a fraction of the joint range in (0, 0.5), e.g. 0.05" in capsys.readouterr().err

@@ -93,6 +93,65 @@ def test_force_limit_scale():
     assert np.isfinite(g) and g < 0
 
 
+def _limit_stop_reference(qdot_ff, q, lo, hi, width):
+    """NumPy: the smallest smoothstep over the joints driven towards their nearer limit."""
+    stop = controller.LIMIT_STOP_MARGIN
+    out = 1.0
+    for qd, x, a, b in zip(qdot_ff, q, lo, hi, strict=True):
+        if not (np.isfinite(a) and np.isfinite(b)):
+            continue
+        margin = min(x - a, b - x) / (b - a)
+        toward = qd > 0 if x > 0.5 * (a + b) else qd < 0
+        if toward:
+            u = np.clip((margin - stop) / (width - stop), 0.0, 1.0)
+            out = min(out, u * u * (3.0 - 2.0 * u))
+    return out
+
+
+def test_limit_stop_scale_slows_only_motion_towards_a_near_limit():
+    lo = np.array([-1.0, -1.0, -np.inf, 0.0])
+    hi = np.array([1.0, 1.0, np.inf, 2.0])
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        q = rng.uniform(-1.0, 1.0, 4) * np.array([1.0, 1.0, 5.0, 1.0]) + np.array([0, 0, 0, 1.0])
+        qd = rng.normal(size=4)
+        got = float(controller.limit_stop_scale(jnp.asarray(qd), q, lo, hi, 0.05))
+        np.testing.assert_allclose(got, _limit_stop_reference(qd, q, lo, hi, 0.05), atol=1e-6)
+    scale = lambda x, qd, width=0.05: float(
+        controller.limit_stop_scale(
+            jnp.asarray([qd, 0.0]), jnp.asarray([x, 0.0]), lo[:2], hi[:2], width
+        )
+    )
+    assert scale(0.5, 1.0) == 1.0  # 25 % of the range from the limit
+    assert scale(0.97, 1.0) < 1.0 and scale(0.99, 1.0) == 0.0  # within 1.5 %, at 0.5 %
+    assert scale(0.99, -1.0) == 1.0  # moving away from the limit
+    assert scale(0.99, 1.0, 0.0) == 1.0  # width 0: off
+    g = jax.grad(lambda x: controller.limit_stop_scale(jnp.ones(1), x[None], lo[:1], hi[:1], 0.05))
+    assert np.isfinite(g(0.95)) and g(0.95) < 0
+
+
+def test_limit_stop_is_off_by_default_and_checked():
+    sc = ji.get_scenario("rotational")
+    assert sc.limit_stop is None
+    assert ScenarioData.stack([sc, sc], [1, 1]).limit_stop is None  # nothing compiled
+    on = sc.with_limit_stop(0.05)
+    np.testing.assert_allclose(ScenarioData.stack([sc, on], [1, 2]).limit_stop, [0, 0.05, 0.05])
+    with pytest.raises(ValueError, match=r"fraction of the joint range in \(0, 0.5\)"):
+        sc.with_limit_stop(0.7)
+
+
+def test_limit_stop_leaves_a_plant_without_joint_limits_unchanged():
+    """The analytic plant's joints are unlimited: the slow-down never acts."""
+    sc = ji.get_scenario("simultaneous")
+    trials = ji.sample_trials(0, 2)
+    off, _, _ = runner.run(AnalyticPlant(), ji.paper_gains(), trials, sc, ji.Horizon(2.0))
+    on, _, _ = runner.run(
+        AnalyticPlant(), ji.paper_gains(), trials, sc.with_limit_stop(0.05), ji.Horizon(2.0)
+    )
+    for name in ("theta_t", "theta_k", "pc_error"):
+        np.testing.assert_allclose(getattr(on, name), getattr(off, name), rtol=0, atol=1e-6)
+
+
 def test_with_loop_checks_its_arguments():
     sc = ji.get_scenario("rotational")
     with pytest.raises(ValueError, match="unknown loop 'fast'; choose from paper, safe, robust"):

@@ -110,3 +110,24 @@ def test_paper_observation_walks_the_translational_joint_estimate_away(plant):
     on these trials, revisit `JOINT_OBSERVATION`)."""
     start, end = _translational(plant, "paper")
     assert (end > start).any(), f"{start} -> {end}"
+
+
+# Rotation drives the rod arm's wrist flex onto its upper limit in about 0.7 %
+# of the MJX grasps (docs/STUDIES.md §1.5; trial 487 of the soak is one); the
+# joint weighting cannot spare it, the reference slow-down does.
+LIMIT_TRIAL = 487
+LIMIT_STOP = 0.05
+
+
+def test_limit_stop_keeps_the_wrist_off_its_limit(plant):
+    sc = ji.get_scenario("rotational").with_observation(OBSERVATION)
+    trials = _draw(plant, sc, (LIMIT_TRIAL,))
+    runs = [(sc, trials), (sc.with_limit_stop(LIMIT_STOP), trials)]
+    (off, _), (on, finite) = runner.run_scenarios(plant, ji.paper_gains(), runs, ji.Horizon(30.0))[
+        0
+    ]
+    assert float(np.min(off.limit_margin)) < LIMIT_HIT_MARGIN  # so the test can fail
+    assert finite.all() and float(np.min(on.limit_margin)) >= LIMIT_HIT_MARGIN
+    for name in estimated(sc):
+        x = np.asarray(getattr(on, name))
+        assert (x[:, -1] <= x[:, 0]).all(), f"{name}: {x[:, 0]} -> {x[:, -1]}"

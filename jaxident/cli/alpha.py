@@ -24,6 +24,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_robot(p)
     options.add_loop(p)
     options.add_observation(p)
+    options.add_limit_stop(p)
     options.add_physics(p)
     p.add_argument("--scenario", default="simultaneous")
     p.add_argument("--points", type=positive_int, default=11, help="α grid size on [0, 1]")
@@ -56,7 +57,7 @@ def run(args) -> int:
     loop = options.resolve_loop(args.loop, args.gains)
     args.observation = options.resolve_observation(args.observation, args.plant)
     sc = get_scenario(args.scenario).with_loop(loop, args.max_force)
-    sc = sc.with_observation(args.observation)
+    sc = sc.with_observation(args.observation).with_limit_stop(args.limit_stop)
     robot = options.robot_file(args.robot)
     plant, ranges = make_plant(
         args.plant, None, 1, robot, args.rod_site, args.surface_site, physics=args.physics
@@ -78,6 +79,7 @@ def run(args) -> int:
         scenario=sc.name,
         physics=args.physics,
         observation=args.observation,
+        limit_stop=args.limit_stop,
         trials_per_alpha=args.trials,
         seed=args.seed,
         horizon_s=args.horizon,

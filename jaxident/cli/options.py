@@ -131,6 +131,27 @@ def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--ga
         raise UsageError(f"{option} {gains}: {e}; give {option} {GAINS_FILE}") from None
 
 
+def add_limit_stop(p: argparse.ArgumentParser) -> None:
+    """``--limit-stop W``: the joint-limit slow-down (docs/ALGORITHM.md §2.6)."""
+
+    def fraction(text: str) -> float:
+        x = float(text)
+        if not 0 < x < 0.5:
+            raise argparse.ArgumentTypeError(
+                f"must be a fraction of the joint range in (0, 0.5), e.g. 0.05, got {text}"
+            )
+        return x
+
+    p.add_argument(
+        "--limit-stop",
+        type=fraction,
+        default=None,
+        metavar="W",
+        help="slow the reference motion as a joint it drives comes within W of its range "
+        "from a limit, to a stop at 1 %% (default: off, as in the paper; docs/ALGORITHM.md §2.6)",
+    )
+
+
 def add_observation(p: argparse.ArgumentParser) -> None:
     """``--observation {paper,robust}``, default: the plant's joint (docs/ALGORITHM.md §2.8)."""
     from jaxident.scenarios import OBSERVATIONS

@@ -25,6 +25,7 @@ def add_parser(sub) -> argparse.ArgumentParser:
     options.add_robot(r)
     options.add_loop(r)
     options.add_observation(r)
+    options.add_limit_stop(r)
     options.add_physics(r)
     r.add_argument(
         "--trials",
@@ -112,7 +113,9 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     scenarios = [
-        sc.with_loop(args.loop, args.max_force).with_observation(args.observation)
+        sc.with_loop(args.loop, args.max_force)
+        .with_observation(args.observation)
+        .with_limit_stop(args.limit_stop)
         for sc in scenario_list(args.scenarios)
     ]
     plant, ranges = options.plant_from_args(args)
@@ -134,6 +137,7 @@ def run(args) -> int:
         "loop": args.loop,
         "max_force": args.max_force,
         "observation": args.observation,
+        "limit_stop": args.limit_stop,
         "report_at_s": float(args.report_at or report.REPORT_TIME_S),
         "physics": args.physics,
     }

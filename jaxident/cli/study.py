@@ -39,6 +39,7 @@ def add_parser(sub) -> None:
     options.add_plant(s)
     options.add_loop(s)
     options.add_observation(s)
+    options.add_limit_stop(s)
     options.add_physics(s)
     options.add_robot(s)
     s.add_argument(
@@ -149,6 +150,7 @@ def run_study(args) -> int:
         max_force=args.max_force,
         physics=args.physics,
         observation=options.resolve_observation(args.observation, args.plant),
+        limit_stop=args.limit_stop,
     )
     t0 = time.perf_counter()
     summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))
