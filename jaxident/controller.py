@@ -139,6 +139,23 @@ def step(
     if scenario.max_force is not None:
         scale = force_limit_scale(meas.f, scenario.max_force)
         phase, w_phase = phase * scale, w_phase * scale
+
+    def ects_qdot(v_E, null_gain):  # the ECTS step (10)-(11) at this estimate
+        return ects.ects_step(
+            gains.alpha,
+            gains.damping,
+            null_gain,
+            p_hat - meas.p1,
+            p_hat - meas.p2,
+            meas.J,
+            v_E,
+            meas.q,
+            meas.q_lo,
+            meas.q_hi,
+            null_eps=scenario.null_eps,
+            limit_width=scenario.limit_width,
+        )
+
     if scenario.limit_stop is not None:  # static None: nothing compiled
         # The feedforward twist alone through the same ECTS step (no null-space
         # term): which joints it drives, and how fast, towards their limits.
@@ -149,20 +166,7 @@ def step(
                 mm(meas.R2, state.k_hat_e2) * (scenario.w_amp * w_phase) * scenario.rotate,
             ]
         )
-        qdot_ff = ects.ects_step(
-            gains.alpha,
-            gains.damping,
-            0.0,
-            p_hat - meas.p1,
-            p_hat - meas.p2,
-            meas.J,
-            v_ff,
-            meas.q,
-            meas.q_lo,
-            meas.q_hi,
-            null_eps=scenario.null_eps,
-            limit_width=scenario.limit_width,
-        )
+        qdot_ff = ects_qdot(v_ff, 0.0)
         scale = limit_stop_scale(qdot_ff, meas.q, meas.q_lo, meas.q_hi, scenario.limit_stop)
         phase, w_phase = phase * scale, w_phase * scale
     v_d = scenario.v_amp * phase
@@ -217,20 +221,7 @@ def step(
 
     # ECTS: hold the object (v_a = 0) and realise the relative twist, (10)-(11).
     v_E = jnp.concatenate([jnp.zeros(6, f_e2.dtype), v_s, w_r])
-    qdot = ects.ects_step(
-        gains.alpha,
-        gains.damping,
-        gains.null_gain,
-        p_hat - meas.p1,
-        p_hat - meas.p2,
-        meas.J,
-        v_E,
-        meas.q,
-        meas.q_lo,
-        meas.q_hi,
-        null_eps=scenario.null_eps,
-        limit_width=scenario.limit_width,
-    )
+    qdot = ects_qdot(v_E, gains.null_gain)
     # Marks for the bounds on θ_t, θ_k at the end of each excitation period (§2.9).
     period = uncertainty.excitation_period(scenario.freq_hz, both)
     now, half = state.time + dt, 0.5 * dt  # a period ends when the new time crosses k·T
