@@ -70,11 +70,10 @@ def limit_stop_scale(qdot_ff: Array, q: Array, q_lo: Array, q_hi: Array, width) 
     limit, joints without limits, and a width ≤ 0 (off) give 1. The feedback (the
     PI loops) is not scaled.
     """
-    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
-    lo = jnp.where(finite, q_lo, -1.0)
-    hi = jnp.where(finite, q_hi, 1.0)
-    margin = jnp.minimum(q - lo, hi - q) / (hi - lo)
-    toward = jnp.where(q > 0.5 * (lo + hi), qdot_ff > 0, qdot_ff < 0)
+    margin, finite = ects.range_margins(q, q_lo, q_hi)
+    # Nearer the upper limit (of a finite range; an unlimited joint is masked below).
+    upper = q > 0.5 * (jnp.where(finite, q_lo, 0.0) + jnp.where(finite, q_hi, 0.0))
+    toward = jnp.where(upper, qdot_ff > 0, qdot_ff < 0)
     on = jnp.asarray(width) > 0
     w = jnp.where(on, width, 1.0)
     s = smoothstep((margin - LIMIT_STOP_MARGIN) / (w - LIMIT_STOP_MARGIN))

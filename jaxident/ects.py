@@ -99,6 +99,16 @@ def dls_step(
     return qd_task + null
 
 
+def range_margins(q: Array, q_lo: Array, q_hi: Array) -> tuple[Array, Array]:
+    """Per joint: its distance to the nearer limit as a fraction of its range, and
+    whether it has finite limits (an unlimited joint's margin is that of a range of
+    [−1, 1], to be masked by the caller)."""
+    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
+    lo = jnp.where(finite, q_lo, -1.0)
+    hi = jnp.where(finite, q_hi, 1.0)
+    return jnp.minimum(q - lo, hi - q) / (hi - lo), finite
+
+
 def limit_weights(q: Array, q_lo: Array, q_hi: Array, width: float) -> Array:
     """Joint weights of the weighted DLS: 1 away from the limits, → 0 at a limit.
 
@@ -106,10 +116,7 @@ def limit_weights(q: Array, q_lo: Array, q_hi: Array, width: float) -> Array:
     (fraction of the range) of each limited joint, floored at 1e-3 so the
     weighted system stays regular; unlimited joints weigh 1.
     """
-    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
-    lo = jnp.where(finite, q_lo, -1.0)
-    hi = jnp.where(finite, q_hi, 1.0)
-    margin = jnp.minimum(q - lo, hi - q) / (hi - lo)
+    margin, finite = range_margins(q, q_lo, q_hi)
     w = jnp.maximum(smoothstep(margin / width), 1e-3)
     return jnp.where(finite, w, 1.0)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from jaxident.ects import range_margins
 from jaxident.geometry import angle, plane_basis, proj, safe_norm, unit
 from jaxident.types import CtrlState, Measurement, Truth
 
@@ -65,8 +66,5 @@ def limit_margin(q: Array, q_lo: Array, q_hi: Array) -> Array:
     when no joint has finite limits (the analytic plant). Not ground truth:
     a robot knows its joint positions and limits.
     """
-    finite = jnp.isfinite(q_lo) & jnp.isfinite(q_hi)
-    lo = jnp.where(finite, q_lo, -1.0)
-    hi = jnp.where(finite, q_hi, 1.0)
-    m = jnp.minimum(q - lo, hi - q) / (hi - lo)
+    m, finite = range_margins(q, q_lo, q_hi)
     return jnp.min(jnp.where(finite, m, 0.5), initial=0.5)

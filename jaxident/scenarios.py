@@ -75,11 +75,7 @@ class Scenario:
 
     def with_limit_stop(self, width: float | None) -> Scenario:
         """This scenario with the joint-limit slow-down of ``width`` (None: off)."""
-        if width is not None and not 0 < width < 0.5:
-            raise ValueError(
-                f"limit_stop must be a fraction of the joint range in (0, 0.5) or None, got {width}"
-            )
-        return dataclasses.replace(self, limit_stop=width)
+        return dataclasses.replace(self, limit_stop=check_limit_stop(width))
 
     def with_observation(self, observation: str) -> Scenario:
         """This scenario with the joint-location observation model ``observation``."""
@@ -195,6 +191,20 @@ class ScenarioData(NamedTuple):
                 np.repeat([sc.observation == "robust" for sc in scenarios], counts)
             ),
         )
+
+
+def check_limit_stop(width: float | None) -> float | None:
+    """``width`` if it is a valid `Scenario.limit_stop` (None, or in (0, 0.5)).
+
+    Raises:
+      ValueError: naming the valid range.
+    """
+    if width is not None and not 0 < width < 0.5:
+        raise ValueError(
+            f"limit_stop must be a fraction of the joint range in (0, 0.5), e.g. 0.05, "
+            f"or None (off), got {width}"
+        )
+    return width
 
 
 def _widths_or_none(widths: np.ndarray):

@@ -110,10 +110,9 @@ def settings_for(
 ) -> dict:
     """Every setting a study's results depend on, as JSON data (``chunk`` None: auto)."""
     get_physics(physics)
-    for name in scenarios:
-        get_scenario(name).with_loop(loop, max_force).with_observation(observation).with_limit_stop(
-            limit_stop
-        )
+    method = dict(loop=loop, max_force=max_force, observation=observation, limit_stop=limit_stop)
+    for name in scenarios:  # each name and method setting checked as a run will build it
+        scenario_of(method, name)
     horizon = Horizon(seconds=horizon_s, record_hz=record_hz)
     n_rec, _ = horizon.layout(dt)
     segment_s = default_segment_s(plant) if segment_s is None else segment_s

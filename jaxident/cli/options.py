@@ -134,13 +134,13 @@ def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--ga
 def add_limit_stop(p: argparse.ArgumentParser) -> None:
     """``--limit-stop W``: the joint-limit slow-down (docs/ALGORITHM.md §2.6)."""
 
+    from jaxident.scenarios import check_limit_stop
+
     def fraction(text: str) -> float:
-        x = float(text)
-        if not 0 < x < 0.5:
-            raise argparse.ArgumentTypeError(
-                f"must be a fraction of the joint range in (0, 0.5), e.g. 0.05, got {text}"
-            )
-        return x
+        try:
+            return check_limit_stop(float(text))
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
 
     p.add_argument(
         "--limit-stop",
