@@ -6,12 +6,14 @@
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7, and --max-force 20 at 2 048 trials
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242
+#   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
 # Results land in ${OUT:-results}/gpu-<step>/. Every step runs the plant's default observation
-# model (`robust` on MJX, docs/ALGORITHM.md §2.8); soak.json records it.
+# model (`robust` on MJX, docs/ALGORITHM.md §2.8); soak.json records it. SCENARIOS=a,b narrows the
+# soak steps to those scenarios (to split a step over calls).
 set -euo pipefail
-step=${1:?step: soak, soak2, soakp, speed or heldout}
+step=${1:?step: soak, soak2, soakp, limits, speed or heldout}
 out=${OUT:-results}/gpu-$step
 mkdir -p "$out"
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -25,7 +27,7 @@ case $step in
   soak)
     # One scenario per call, each written to soak.json as it ends (a cut-off run keeps the rest).
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
-      --scenarios rotational,simultaneous,translational \
+      --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       --out "$out/seed424242" 2>&1 | tee "$out/soak.log" ;;
   soak2)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 24576 --seed 7 --mixed \
@@ -34,8 +36,14 @@ case $step in
       --max-force 20 --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
-      --gains tuned --scenarios rotational,simultaneous,translational \
+      --gains tuned --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       --out "$out/preset424242" 2>&1 | tee "$out/soakp.log" ;;
+  limits)
+    for gains in paper tuned; do
+      python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
+        --gains $gains --scenarios "${SCENARIOS:-rotational}" --limit-stop 0.05 \
+        --out "$out/$gains" 2>&1 | tee "$out/limits-$gains.log"
+    done ;;
   speed)
     python3 -m benchmarks.study_speed --trials 65536 --mjx-trials 16384 --cases study3,mjx \
       --out "$out" 2>&1 | tee "$out/speed.log" ;;
