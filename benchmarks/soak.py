@@ -21,6 +21,7 @@ import numpy as np
 
 from benchmarks.common import environment, write_json
 from jaxident import runner, stats
+from jaxident.cli import options
 from jaxident.gains_io import load_gains, loop_for
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.physics import PHYSICS
@@ -88,13 +89,7 @@ def main(argv=None) -> int:
         help=f"loop variant (default: the gains' preset's, else {DEFAULT_LOOP})",
     )
     p.add_argument("--max-force", type=float, default=None)
-    p.add_argument(
-        "--limit-stop",
-        type=float,
-        default=None,
-        help="slow the reference near a joint limit within this fraction of the range "
-        "(`Scenario.limit_stop`; default: off)",
-    )
+    options.add_limit_stop(p)
     p.add_argument(
         "--observation",
         default=None,
@@ -109,6 +104,7 @@ def main(argv=None) -> int:
     gains = load_gains(args.gains)
     args.loop = args.loop or loop_for(args.gains)
     args.observation = args.observation or default_observation(args.plant)
+    args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, args.loop)
     horizon = Horizon(args.horizon)
     rows = {}
     t_all = time.perf_counter()

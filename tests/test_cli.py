@@ -25,7 +25,7 @@ def test_reproduce_writes_summary_and_figures(tmp_path):
     assert "| simultaneous |" in (tmp_path / "summary.md").read_text()
     assert summary["loop"] == "safe"  # the paper's gains run the default loop
     assert summary["observation"] == "paper"  # the model of the analytic plant's joint
-    assert summary["limit_stop"] is None  # the joint-limit slow-down is off by default
+    assert summary["limit_stop"] is None  # the analytic plant has no joint limits
     # The numbers are the runner's for the same trials (last sample: the run is short).
     sc = ji.get_scenario("rotational")
     trials = ji.sample_trials(0, 2, estimate_t=False, estimate_k=True)
@@ -71,4 +71,5 @@ def test_reproduce_reports_at_another_time(tmp_path, capsys):
 def test_limit_stop_must_be_a_fraction_of_the_range(capsys):
     with pytest.raises(SystemExit):
         cli.main(["reproduce", "--limit-stop", "5"])
-    assert "must be a fraction of the joint range in (0, 0.5), e.g. 0.05" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "must be a fraction of the joint range in (0, 0.5), e.g. 0.05" in err and "'off'" in err

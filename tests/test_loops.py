@@ -9,7 +9,9 @@ import pytest
 
 import jaxident as ji
 from jaxident import controller, ects, runner
+from jaxident.cli import options
 from jaxident.plants.analytic import AnalyticPlant
+from jaxident.plants.factory import default_limit_stop
 from jaxident.scenarios import LOOPS, ScenarioData
 
 _TOL_LINALG = 1e-9  # float64 against NumPy
@@ -138,6 +140,18 @@ def test_limit_stop_is_off_by_default_and_checked():
     np.testing.assert_allclose(ScenarioData.stack([sc, on], [1, 2]).limit_stop, [0, 0.05, 0.05])
     with pytest.raises(ValueError, match=r"fraction of the joint range in \(0, 0.5\)"):
         sc.with_limit_stop(0.7)
+
+
+def test_limit_stop_default_is_the_plants_and_off_with_the_papers_loop():
+    """What ``--limit-stop`` runs unless told: on where the plant has joint limits."""
+    assert default_limit_stop("mjx", "safe") == default_limit_stop("mjx", "robust") == 0.05
+    assert default_limit_stop("mjx", "paper") is None  # the paper's loop stays the paper's
+    assert default_limit_stop("analytic", "safe") is None  # no joint limits there
+    assert options.resolve_limit_stop(None, "mjx", "safe") == 0.05
+    assert options.resolve_limit_stop("off", "mjx", "safe") is None
+    assert options.resolve_limit_stop(0.1, "analytic", "paper") == 0.1
+    with pytest.raises(ValueError, match="unknown plant 'pr2'; choose one of analytic, mjx"):
+        default_limit_stop("pr2", "safe")
 
 
 def test_limit_stop_leaves_a_plant_without_joint_limits_unchanged():

@@ -391,6 +391,19 @@ def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
         cli.build_parser().parse_args(["tune", "--checkpoint", "always"])
 
 
+def test_tune_runs_the_plants_joint_limit_slow_down_and_an_old_run_had_none():
+    from jaxident import cli
+
+    parse = lambda *a: cli_tune.config_from_args(cli.build_parser().parse_args(["tune", *a]))
+    assert parse("--plant", "mjx").limit_stop == 0.05  # the MJX plant's default
+    assert parse("--plant", "mjx", "--loop", "paper").limit_stop is None
+    assert parse("--plant", "mjx", "--limit-stop", "off").limit_stop is None
+    cfg = parse("--limit-stop", "0.1")
+    assert cfg.limit_stop == 0.1 and all(sc.limit_stop == 0.1 for sc in cfg.scenarios())
+    old = {k: v for k, v in cfg.to_json().items() if k != "limit_stop"}
+    assert tuning.TuneConfig.from_json(old).limit_stop is None  # saved before it existed
+
+
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_nonfinite_step_is_skipped_and_counted():
     plant, ranges = analytic()

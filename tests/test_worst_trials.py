@@ -2,7 +2,8 @@
 
 Seed 424242, drawn one by one as in the study: with the default `safe` loop
 (the shipped preset: with its own loop, `robust`) and the plant's default
-observation model every one stays finite, off its joint limits and ends with
+observation model and joint-limit slow-down every one stays finite, off its
+joint limits and ends with
 smaller errors than it started with; the paper's loop still diverges on one of
 them (so the test can fail).
 """
@@ -15,7 +16,7 @@ import pytest
 import jaxident as ji
 from jaxident import runner
 from jaxident.gains_io import load_gains, loop_for
-from jaxident.plants.factory import default_observation
+from jaxident.plants.factory import default_limit_stop, default_observation
 from jaxident.plants.mjx import MJXPlant
 from jaxident.report import LIMIT_HIT_MARGIN
 from jaxident.stats import estimated
@@ -47,7 +48,10 @@ def test_safe_loop_keeps_the_worst_trials_finite_and_off_their_limits(plant, gai
     loop = loop_for(gains)
     runs = [
         (
-            ji.get_scenario(name).with_loop(loop).with_observation(OBSERVATION),
+            ji.get_scenario(name)
+            .with_loop(loop)
+            .with_observation(OBSERVATION)
+            .with_limit_stop(default_limit_stop("mjx", loop)),
             _draw(plant, ji.get_scenario(name), indices),
         )
         for name, indices in (("rotational", ROTATIONAL), ("simultaneous", SIMULTANEOUS))
@@ -114,9 +118,10 @@ def test_paper_observation_walks_the_translational_joint_estimate_away(plant):
 
 # Rotation drives the rod arm's wrist flex onto its upper limit in about 0.7 %
 # of the MJX grasps (docs/STUDIES.md §1.5; trial 487 of the soak is one); the
-# joint weighting cannot spare it, the reference slow-down does.
+# joint weighting cannot spare it, the reference slow-down (on by default on
+# MJX) does.
 LIMIT_TRIAL = 487
-LIMIT_STOP = 0.05
+LIMIT_STOP = default_limit_stop("mjx", "safe")
 
 
 def test_limit_stop_keeps_the_wrist_off_its_limit(plant):

@@ -56,6 +56,7 @@ def run(args) -> int:
     enable_compilation_cache()
     loop = options.resolve_loop(args.loop, args.gains)
     args.observation = options.resolve_observation(args.observation, args.plant)
+    args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, loop)
     sc = get_scenario(args.scenario).with_loop(loop, args.max_force)
     sc = sc.with_observation(args.observation).with_limit_stop(args.limit_stop)
     robot = options.robot_file(args.robot)

@@ -132,24 +132,42 @@ def resolve_loop(loop: str | None, gains: Path | str | None, option: str = "--ga
 
 
 def add_limit_stop(p: argparse.ArgumentParser) -> None:
-    """``--limit-stop W``: the joint-limit slow-down (docs/ALGORITHM.md §2.6)."""
+    """``--limit-stop W|off``: the joint-limit slow-down (docs/ALGORITHM.md §2.6);
+    default: the plant's (`resolve_limit_stop`)."""
 
     from jaxident.scenarios import check_limit_stop
 
-    def fraction(text: str) -> float:
+    def fraction(text: str) -> float | str:
+        if text == LIMIT_STOP_OFF:
+            return text
         try:
             return check_limit_stop(float(text))
         except ValueError as e:
-            raise argparse.ArgumentTypeError(str(e)) from None
+            raise argparse.ArgumentTypeError(f"{e}; or '{LIMIT_STOP_OFF}'") from None
 
     p.add_argument(
         "--limit-stop",
         type=fraction,
         default=None,
-        metavar="W",
+        metavar="W|off",
         help="slow the reference motion as a joint it drives comes within W of its range "
-        "from a limit, to a stop at 1 %% (default: off, as in the paper; docs/ALGORITHM.md §2.6)",
+        "from a limit, to a stop at 1 %% (default: 0.05 on mjx with the 'safe' and 'robust' "
+        "loops, off on the analytic plant, which has no joint limits, and with --loop paper; "
+        "'off' turns it off; docs/ALGORITHM.md §2.6)",
     )
+
+
+LIMIT_STOP_OFF = "off"
+
+
+def resolve_limit_stop(limit_stop: float | str | None, plant: str, loop: str) -> float | None:
+    """The slow-down width to run: ``limit_stop`` if given (None for ``'off'``), else
+    the plant's for ``loop`` (`jaxident.plants.factory.default_limit_stop`)."""
+    from jaxident.plants.factory import default_limit_stop
+
+    if limit_stop is None:
+        return default_limit_stop(plant, loop)
+    return None if limit_stop == LIMIT_STOP_OFF else float(limit_stop)
 
 
 def add_observation(p: argparse.ArgumentParser) -> None:

@@ -132,6 +132,7 @@ def run_study(args) -> int:
     names = [s.strip() for s in args.scenarios.split(",") if s.strip()]
     if not names:
         raise ValueError("--scenarios is empty")
+    loop = options.resolve_loop(args.loop, args.gains)
     settings = study.settings_for(
         plant=args.plant,
         scenarios=names,
@@ -146,11 +147,11 @@ def run_study(args) -> int:
         segment_s=args.segment_s,
         report_s=min(args.report_time, args.horizon),
         robot=None if robot is None else [str(robot), args.rod_site, args.surface_site],
-        loop=options.resolve_loop(args.loop, args.gains),
+        loop=loop,
         max_force=args.max_force,
         physics=args.physics,
         observation=options.resolve_observation(args.observation, args.plant),
-        limit_stop=args.limit_stop,
+        limit_stop=options.resolve_limit_stop(args.limit_stop, args.plant, loop),
     )
     t0 = time.perf_counter()
     summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))

@@ -31,6 +31,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     options.add_robot(p)
     options.add_loop(p)
     options.add_observation(p)
+    options.add_limit_stop(p)
     options.add_physics(p)
     p.add_argument(
         "--scenario",
@@ -119,6 +120,7 @@ def config_from_args(args) -> TuneConfig:
         qdot_ratio=args.qdot_ratio,
         penalties=args.penalties,
     )
+    loop = options.resolve_loop(args.loop, args.start_gains, "--start-gains")
     start = None
     if args.start_gains is not None:
         start = gains_json(options.gains_file(args.start_gains, "--start-gains"))
@@ -143,10 +145,11 @@ def config_from_args(args) -> TuneConfig:
         truncate_every=args.truncate_every,
         checkpoint=args.checkpoint,
         loss=loss,
-        loop=options.resolve_loop(args.loop, args.start_gains, "--start-gains"),
+        loop=loop,
         max_force=args.max_force,
         physics=args.physics,
         observation=options.resolve_observation(args.observation, args.plant),
+        limit_stop=options.resolve_limit_stop(args.limit_stop, args.plant, loop),
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,

@@ -16,6 +16,13 @@ PLANTS = ("analytic", "mjx")
 # torque is read as a lever arm, and in translation p̂_c ends farther from p_c
 # than it started in a third of the trials (docs/STUDIES.md §1.8).
 JOINT_OBSERVATION = {"analytic": "paper", "mjx": "robust"}
+# The joint-limit slow-down each plant's `safe` and `robust` loops run
+# (``--limit-stop``'s default; docs/ALGORITHM.md §2.6). The analytic plant has
+# no joint limits. On MJX, rotation drives the rod arm's wrist flex onto its
+# limit in 0.7 % of the grasps, which the joint weighting cannot prevent; the
+# slow-down keeps each of them 1.5 % of the range off it (docs/STUDIES.md §1.5).
+# The paper's loop stays the paper's: off.
+PLANT_LIMIT_STOP = {"analytic": None, "mjx": 0.05}
 
 
 def default_observation(plant: str) -> str:
@@ -27,6 +34,18 @@ def default_observation(plant: str) -> str:
     if plant not in JOINT_OBSERVATION:
         raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
     return JOINT_OBSERVATION[plant]
+
+
+def default_limit_stop(plant: str, loop: str) -> float | None:
+    """The joint-limit slow-down width plant ``plant`` runs with loop ``loop``
+    (`PLANT_LIMIT_STOP`; None, off, for the paper's loop).
+
+    Raises:
+      ValueError: for an unknown plant.
+    """
+    if plant not in PLANT_LIMIT_STOP:
+        raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
+    return None if loop == "paper" else PLANT_LIMIT_STOP[plant]
 
 
 def make_plant(

@@ -41,7 +41,7 @@ import numpy as np
 
 from jaxident import controller, kalman, stats, uncertainty
 from jaxident.geometry import plane_basis, unit
-from jaxident.plants.factory import default_observation, make_plant
+from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
 from jaxident.rollout import errors_now, initial_carry, joint_location_error
 from jaxident.scenarios import OBSERVATIONS, get_scenario
 from jaxident.trials import checked_trials
@@ -161,6 +161,7 @@ def run(
     out.update(observation=observation, scenarios={})
     for name in scenarios:
         sc = get_scenario(name).with_observation(observation)
+        sc = sc.with_limit_stop(default_limit_stop(plant_name, sc.loop))
         batch, _ = checked_trials(plant, ranges, sc, seed, trials)
         batch = batch._replace(init=batch.init._replace(pc_std0=jnp.full(trials, sigma0)))
         res = jax.jit(jax.vmap(trial_nees(plant, gains, sc, horizon_s)))(batch)

@@ -38,7 +38,12 @@ import numpy as np
 
 from jaxident import gains_io, runner
 from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
-from jaxident.plants.factory import JOINT_OBSERVATION, default_observation, make_plant
+from jaxident.plants.factory import (
+    JOINT_OBSERVATION,
+    default_limit_stop,
+    default_observation,
+    make_plant,
+)
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, get_scenario
@@ -147,7 +152,8 @@ def heldout(
 ) -> tuple[dict, dict]:
     """Every gain set on the same held-out trials of each scenario, each with its
     loop (``settings["loops"][name]``, default `DEFAULT_LOOP`) and the observation
-    model of the plant's joint (`default_observation`, as ``--observation``'s default).
+    model of the plant's joint and its joint-limit slow-down (`default_observation`,
+    `default_limit_stop`, as the CLI's defaults).
 
     Returns:
       ``(rows, series)``: rows[gains][scenario] = means at the report time (and
@@ -170,7 +176,10 @@ def heldout(
         results, _ = runner.run_scenarios(
             plant,
             g,
-            [(sc.with_loop(loop), tr) for sc, tr in runs],
+            [
+                (sc.with_loop(loop).with_limit_stop(default_limit_stop(plant_name, loop)), tr)
+                for sc, tr in runs
+            ],
             Horizon(settings["horizon_s"]),
             chunk=settings["chunk"],
         )

@@ -25,7 +25,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
-from jaxident.plants.factory import default_observation, make_plant
+from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
@@ -131,6 +131,7 @@ def main(argv=None) -> int:
         runs = []
         for name in SCENARIOS:
             sc = get_scenario(name).with_loop(loop).with_observation(observation)
+            sc = sc.with_limit_stop(default_limit_stop(args.plant, loop))
             runs.append((sc, checked_trials(plant, ranges, sc, args.seed, args.trials)[0]))
         results, wall = runner.run_scenarios(plant, gains, runs, horizon)
         for (sc, _), (trace, finite) in zip(runs, results, strict=True):

@@ -99,8 +99,14 @@ def read_config(out: Path) -> dict:
 
 # Settings a run saved before they existed had, implicitly: the paper's loop, no
 # force limit (docs/ALGORITHM.md §2.5–2.6), the default physics (§3), the
-# paper's observation model (§2.8).
-LEGACY_DEFAULTS = {"loop": "paper", "max_force": None, "physics": "default", "observation": "paper"}
+# paper's observation model (§2.8), no joint-limit slow-down (§2.6).
+LEGACY_DEFAULTS = {
+    "loop": "paper",
+    "max_force": None,
+    "physics": "default",
+    "observation": "paper",
+    "limit_stop": None,
+}
 # Loss settings a run recorded before they existed had, implicitly.
 LEGACY_LOSS_DEFAULTS = {"penalties": "batch"}
 

@@ -70,6 +70,7 @@ class TuneConfig:
     max_force: float | None = None  # force limit of the references [N] (ALGORITHM.md §2.6)
     physics: str = "default"  # physics.PHYSICS preset of the trials (ALGORITHM.md §3)
     observation: str = "paper"  # scenarios.OBSERVATIONS model of the filter (ALGORITHM.md §2.8)
+    limit_stop: float | None = None  # joint-limit slow-down width (ALGORITHM.md §2.6; None: off)
     robot: str | None = None  # robot MJCF of the mjx plant (None: the packaged robot)
     rod_site: str | None = None
     surface_site: str | None = None
@@ -83,7 +84,10 @@ class TuneConfig:
         ``scenario="all"`` the tuple of the paper's three (one mixed batch)."""
         names = ALL_SCENARIOS if self.scenario == ALL else (self.scenario,)
         scs = tuple(
-            get_scenario(n).with_loop(self.loop, self.max_force).with_observation(self.observation)
+            get_scenario(n)
+            .with_loop(self.loop, self.max_force)
+            .with_observation(self.observation)
+            .with_limit_stop(self.limit_stop)
             for n in names
         )
         return scs if self.scenario == ALL else scs[0]
