@@ -19,6 +19,7 @@ from jaxident.cli import options
 INPUTS = [
     (["reproduce"], "--gains"),
     (["tune"], "--start-gains"),
+    (["study"], "--gains"),
     (["alpha", "--plant", "analytic"], "--gains"),
     (["alpha", "--plant", "analytic"], "--tuned"),
 ]

@@ -125,6 +125,7 @@ def run_study(args) -> int:
     from jaxident import study
     from jaxident.jaxconfig import enable_compilation_cache
 
+    gains = options.gains_file(args.gains, "--gains")  # before anything is written
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     robot = options.robot_file(args.robot)
@@ -140,7 +141,7 @@ def run_study(args) -> int:
         seed=args.seed,
         horizon_s=args.horizon,
         initial_error=args.initial_error,
-        gains=options.gains_file(args.gains, "--gains"),
+        gains=gains,
         dt=plant.dt,
         sensors=args.sensors,
         chunk=args.chunk,

@@ -120,10 +120,10 @@ def config_from_args(args) -> TuneConfig:
         qdot_ratio=args.qdot_ratio,
         penalties=args.penalties,
     )
-    loop = options.resolve_loop(args.loop, args.start_gains, "--start-gains")
     start = None
-    if args.start_gains is not None:
+    if args.start_gains is not None:  # read first: its errors name the fix
         start = gains_json(options.gains_file(args.start_gains, "--start-gains"))
+    loop = options.resolve_loop(args.loop, args.start_gains, "--start-gains")
     cfg = TuneConfig(
         start_gains=start,
         plant=args.plant,
