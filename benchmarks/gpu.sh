@@ -10,7 +10,9 @@
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
 # Results land in ${OUT:-results}/gpu-<step>/. Every step runs the plant's default observation
-# model (`robust` on MJX, docs/ALGORITHM.md §2.8); soak.json records it. SCENARIOS=a,b narrows the
+# model (`robust` on MJX, docs/ALGORITHM.md §2.8) and joint-limit slow-down (0.05 on MJX with the
+# safe and robust loops since 2026-12-20; `limits` names it explicitly, so its rows stay comparable
+# with the soak before that); soak.json records both. SCENARIOS=a,b narrows the
 # soak steps to those scenarios (to split a step over calls).
 set -euo pipefail
 step=${1:?step: soak, soak2, soakp, limits, speed or heldout}
