@@ -25,15 +25,20 @@ JOINT_OBSERVATION = {"analytic": "paper", "mjx": "robust"}
 PLANT_LIMIT_STOP = {"analytic": None, "mjx": 0.05}
 
 
+def _known(plant: str) -> str:
+    """``plant`` if it names one of `PLANTS`; else a ValueError naming them."""
+    if plant not in PLANTS:
+        raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
+    return plant
+
+
 def default_observation(plant: str) -> str:
     """The observation model that matches plant ``plant``'s joint (`JOINT_OBSERVATION`).
 
     Raises:
       ValueError: for an unknown plant.
     """
-    if plant not in JOINT_OBSERVATION:
-        raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
-    return JOINT_OBSERVATION[plant]
+    return JOINT_OBSERVATION[_known(plant)]
 
 
 def default_limit_stop(plant: str, loop: str) -> float | None:
@@ -43,9 +48,7 @@ def default_limit_stop(plant: str, loop: str) -> float | None:
     Raises:
       ValueError: for an unknown plant.
     """
-    if plant not in PLANT_LIMIT_STOP:
-        raise ValueError(f"unknown plant {plant!r}; choose one of {', '.join(PLANTS)}")
-    return None if loop == "paper" else PLANT_LIMIT_STOP[plant]
+    return None if loop == "paper" else PLANT_LIMIT_STOP[_known(plant)]
 
 
 def make_plant(
