@@ -13,6 +13,7 @@ from jaxident import jaxconfig as _jaxconfig
 _jaxconfig.apply_default_xla_flags()
 
 from jaxident.physics import PHYSICS, PhysicsParams, PhysicsRanges, get_physics  # noqa: E402
+from jaxident.plants.factory import plant_scenario  # noqa: E402
 from jaxident.rollout import Horizon, rollout  # noqa: E402
 from jaxident.scenarios import SCENARIOS, Scenario, get_scenario  # noqa: E402
 from jaxident.trials import TrialRanges, sample_trials  # noqa: E402
@@ -47,6 +48,7 @@ __all__ = [
     "get_physics",
     "get_scenario",
     "paper_gains",
+    "plant_scenario",
     "rollout",
     "sample_trials",
 ]

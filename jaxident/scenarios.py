@@ -98,7 +98,7 @@ class Scenario:
 # "safe" (default): the same, but the null-space projector is regularised by
 # λ (float32 resolves it near a singularity) and the DLS step weighs joints
 # down over the last 10 % of their range, so the arms stay off their limits;
-# away from limits and singularities it is the paper's step. "robust": safe,
+# away from limits and singularities it is the paper's step.
 # In runs that translate and rotate at once, "safe" and "robust" also run ω_d
 # at twice the frequency of v_d (ALGORITHM.md §2.7), so that the disturbance
 # (19) does not bias t̂; one-DOF runs are the paper's there. "robust": safe,
@@ -161,31 +161,30 @@ class ScenarioData(NamedTuple):
     axis_observation: jax.Array | None
 
     @staticmethod
-    def stack(scenarios: Sequence[Scenario], counts: Sequence[int]) -> ScenarioData:
-        """Scenario i repeated counts[i] times, in order (leading axis: trials)."""
-        rep = lambda f, dtype: jnp.asarray(
-            np.repeat([getattr(sc, f) for sc in scenarios], counts).astype(dtype)
-        )
+    def stack(
+        scenarios: Sequence[Scenario], counts: Sequence[int], dtype=np.float32
+    ) -> ScenarioData:
+        """Scenario i repeated counts[i] times, in order (leading axis: trials).
+
+        ``dtype``: of the float fields (float64 to run a float64 rollout with
+        the scenarios' exact amplitudes).
+        """
+        rep = lambda values, dt=dtype: jnp.asarray(np.repeat(values, counts).astype(dt))
+        field = lambda f, dt=dtype: rep([getattr(sc, f) for sc in scenarios], dt)
         return ScenarioData(
-            translate=rep("translate", bool),
-            rotate=rep("rotate", bool),
-            v_amp=rep("v_amp", np.float32),
-            w_amp=rep("w_amp", np.float32),
-            freq_hz=rep("freq_hz", np.float32),
-            oracle_pc=rep("oracle_pc", bool),
-            null_eps=rep("null_eps", np.float32),
-            rotation_force_loop=rep("rotation_force_loop", bool),
-            max_force=jnp.asarray(
-                np.repeat(
-                    [np.inf if sc.max_force is None else sc.max_force for sc in scenarios], counts
-                ).astype(np.float32)
-            ),
-            limit_width=jnp.asarray(
-                np.repeat([sc.limit_width or 0.0 for sc in scenarios], counts).astype(np.float32)
-            ),
-            w_freq_ratio=rep("w_freq_ratio", np.float32),
+            translate=field("translate", bool),
+            rotate=field("rotate", bool),
+            v_amp=field("v_amp"),
+            w_amp=field("w_amp"),
+            freq_hz=field("freq_hz"),
+            oracle_pc=field("oracle_pc", bool),
+            null_eps=field("null_eps"),
+            rotation_force_loop=field("rotation_force_loop", bool),
+            max_force=rep([np.inf if sc.max_force is None else sc.max_force for sc in scenarios]),
+            limit_width=rep([sc.limit_width or 0.0 for sc in scenarios]),
+            w_freq_ratio=field("w_freq_ratio"),
             limit_stop=_widths_or_none(
-                np.repeat([sc.limit_stop or 0.0 for sc in scenarios], counts)
+                np.repeat([sc.limit_stop or 0.0 for sc in scenarios], counts), dtype
             ),
             axis_observation=_flags_or_none(
                 np.repeat([sc.observation == "robust" for sc in scenarios], counts)
@@ -207,9 +206,9 @@ def check_limit_stop(width: float | None) -> float | None:
     return width
 
 
-def _widths_or_none(widths: np.ndarray):
+def _widths_or_none(widths: np.ndarray, dtype=np.float32):
     """The per-trial widths as an array, or None if all are 0 (off)."""
-    return jnp.asarray(widths.astype(np.float32)) if widths.any() else None
+    return jnp.asarray(widths.astype(dtype)) if widths.any() else None
 
 
 def _flags_or_none(flags: np.ndarray):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from jaxident.physics import get_physics
 from jaxident.plants.base import Plant
+from jaxident.scenarios import DEFAULT_LOOP, Scenario, get_scenario
 from jaxident.trials import TrialRanges
 
 PLANTS = ("analytic", "mjx")
@@ -49,6 +50,23 @@ def default_limit_stop(plant: str, loop: str) -> float | None:
       ValueError: for an unknown plant.
     """
     return None if loop == "paper" else PLANT_LIMIT_STOP[_known(plant)]
+
+
+def plant_scenario(
+    plant: str, name: str, loop: str = DEFAULT_LOOP, max_force: float | None = None
+) -> Scenario:
+    """Scenario ``name`` as the commands run it on plant ``plant``: loop variant
+    ``loop`` with force limit ``max_force``, the observation model of the plant's
+    joint (`default_observation`) and its joint-limit slow-down for that loop
+    (`default_limit_stop`). `get_scenario` alone gives the paper's observation
+    and no slow-down, the analytic plant's defaults.
+
+    Raises:
+      ValueError: for an unknown plant, scenario or loop, or a non-positive force.
+    """
+    sc = get_scenario(name).with_loop(loop, max_force)
+    sc = sc.with_observation(default_observation(plant))
+    return sc.with_limit_stop(default_limit_stop(plant, loop))
 
 
 def make_plant(

@@ -43,7 +43,7 @@ from jaxident import controller, kalman, stats, uncertainty
 from jaxident.geometry import plane_basis, unit
 from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
 from jaxident.rollout import errors_now, initial_carry, joint_location_error
-from jaxident.scenarios import OBSERVATIONS, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, OBSERVATIONS, get_scenario
 from jaxident.trials import checked_trials
 from jaxident.types import paper_gains
 
@@ -158,10 +158,10 @@ def run(
     plant, ranges = make_plant(plant_name, None, 1)
     gains = paper_gains()
     out = {"plant": plant_name, "trials": trials, "seed": seed, "sigma0_m": sigma0}
-    out.update(observation=observation, scenarios={})
+    limit_stop = default_limit_stop(plant_name, DEFAULT_LOOP)  # the scenarios' loop
+    out.update(observation=observation, limit_stop=limit_stop, scenarios={})
     for name in scenarios:
-        sc = get_scenario(name).with_observation(observation)
-        sc = sc.with_limit_stop(default_limit_stop(plant_name, sc.loop))
+        sc = get_scenario(name).with_observation(observation).with_limit_stop(limit_stop)
         batch, _ = checked_trials(plant, ranges, sc, seed, trials)
         batch = batch._replace(init=batch.init._replace(pc_std0=jnp.full(trials, sigma0)))
         res = jax.jit(jax.vmap(trial_nees(plant, gains, sc, horizon_s)))(batch)

@@ -41,12 +41,12 @@ from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
 from jaxident.plants.factory import (
     JOINT_OBSERVATION,
     default_limit_stop,
-    default_observation,
     make_plant,
+    plant_scenario,
 )
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.stats import estimated
 from jaxident.trials import checked_trials
 from jaxident.types import Gains, paper_gains
@@ -152,8 +152,8 @@ def heldout(
 ) -> tuple[dict, dict]:
     """Every gain set on the same held-out trials of each scenario, each with its
     loop (``settings["loops"][name]``, default `DEFAULT_LOOP`) and the observation
-    model of the plant's joint and its joint-limit slow-down (`default_observation`,
-    `default_limit_stop`, as the CLI's defaults).
+    model of the plant's joint and its joint-limit slow-down (`plant_scenario`, as
+    the CLI's defaults).
 
     Returns:
       ``(rows, series)``: rows[gains][scenario] = means at the report time (and
@@ -162,9 +162,8 @@ def heldout(
     """
     plant, ranges = make_plant(plant_name, physics=settings["physics"])
     runs = []
-    observation = default_observation(plant_name)
     for name in scenarios:
-        sc = get_scenario(name).with_observation(observation)
+        sc = plant_scenario(plant_name, name)
         trials, _ = checked_trials(
             plant, ranges, sc, settings["seed"], settings["trials"], initial_error
         )
@@ -176,10 +175,7 @@ def heldout(
         results, _ = runner.run_scenarios(
             plant,
             g,
-            [
-                (sc.with_loop(loop).with_limit_stop(default_limit_stop(plant_name, loop)), tr)
-                for sc, tr in runs
-            ],
+            [(plant_scenario(plant_name, sc.name, loop), tr) for sc, tr in runs],
             Horizon(settings["horizon_s"]),
             chunk=settings["chunk"],
         )
@@ -291,6 +287,9 @@ def evaluate(
         **settings,
         "loops": {g: (loops or {}).get(g, DEFAULT_LOOP) for g in gains},
         "observations": {p: JOINT_OBSERVATION[p] for p in plants},
+    }
+    settings["limit_stops"] = {
+        p: {g: default_limit_stop(p, loop) for g, loop in settings["loops"].items()} for p in plants
     }
     table, t0 = {}, time.perf_counter()
     for plant in plants:

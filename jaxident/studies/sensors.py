@@ -25,11 +25,10 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
-from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
+from jaxident.plants.factory import make_plant, plant_scenario
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import get_scenario
 from jaxident.trials import checked_trials
 
 SCENARIOS = ("translational", "rotational", "simultaneous")
@@ -115,23 +114,23 @@ def main(argv=None) -> int:
     horizon = Horizon(args.horizon, 10.0)
     gains, _ = load_preset(args.gains)
     loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
-    observation = default_observation(args.plant)  # the model of the plant's joint
+    # The plant's observation model and joint-limit slow-down, as the commands run them.
+    scenarios = [plant_scenario(args.plant, name, loop) for name in SCENARIOS]
     result = {
         "plant": args.plant,
         "trials": args.trials,
         "seed": args.seed,
         "gains": args.gains,
         "loop": loop,
-        "observation": observation,
+        "observation": scenarios[0].observation,
+        "limit_stop": scenarios[0].limit_stop,
         "scenarios": {},
     }
     t_all = time.perf_counter()
     for n_sensors in (1, 2):
         plant, ranges = make_plant(args.plant, None, n_sensors)
         runs = []
-        for name in SCENARIOS:
-            sc = get_scenario(name).with_loop(loop).with_observation(observation)
-            sc = sc.with_limit_stop(default_limit_stop(args.plant, loop))
+        for sc in scenarios:
             runs.append((sc, checked_trials(plant, ranges, sc, args.seed, args.trials)[0]))
         results, wall = runner.run_scenarios(plant, gains, runs, horizon)
         for (sc, _), (trace, finite) in zip(runs, results, strict=True):
