@@ -4,7 +4,8 @@
 # chex, matplotlib and their dependencies in .whl (`pip download --only-binary=:all: -d .whl ...`
 # elsewhere, for the machine's Python), then:
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
-#   bash benchmarks/gpu.sh soak2     # the same at seed 7, and --max-force 20 at 2 048 trials
+#   bash benchmarks/gpu.sh soak2     # the same at seed 7
+#   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
@@ -15,7 +16,7 @@
 # with the soak before that); soak.json records both. SCENARIOS=a,b narrows the
 # soak steps to those scenarios (to split a step over calls).
 set -euo pipefail
-step=${1:?step: soak, soak2, soakp, limits, speed or heldout}
+step=${1:?step: soak, soak2, maxforce, soakp, limits, speed or heldout}
 out=${OUT:-results}/gpu-$step
 mkdir -p "$out"
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -32,10 +33,15 @@ case $step in
       --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       --out "$out/seed424242" 2>&1 | tee "$out/soak.log" ;;
   soak2)
-    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 24576 --seed 7 --mixed \
-      --out "$out/seed7" 2>&1 | tee "$out/soak7.log"
-    python3 -m benchmarks.soak --plant mjx --trials 2048 --chunk 6144 --seed 424242 --mixed \
-      --max-force 20 --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
+    # A scenario takes 140-220 s on an H200 (the step's latency, not the width, bounds it):
+    # two fit in one call.
+    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 7 \
+      --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
+      --out "$out/seed7" 2>&1 | tee "$out/soak7.log" ;;
+  maxforce)
+    python3 -m benchmarks.soak --plant mjx --trials 2048 --chunk 2048 --seed 424242 \
+      --max-force 20 --scenarios "${SCENARIOS:-rotational}" \
+      --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
       --gains tuned --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \

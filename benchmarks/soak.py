@@ -5,7 +5,8 @@ cannot reach are left out and listed), runs each scenario in calls of
 ``--chunk`` trials, and prints per scenario the tail table of the final
 errors (mean, p95, p99, max, p99/mean), the fraction of trials that end
 worse than they started, the non-finite and joint-limit trials, and the
-peak force and joint speed quantiles. Writes ``soak.json``.
+peak force and joint speed quantiles. Writes ``soak.json``, which also lists
+per error the `WORST` trials behind its tail (index in the draw, final value).
 
     python -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242
 """
@@ -37,6 +38,9 @@ QUANTITIES = {
 }
 
 
+WORST = 20  # trials listed per quantity in soak.json, largest final error first
+
+
 def reachable(plant, trials, chunk: int = 4096) -> np.ndarray:
     """Mask of the trials the plant can run (`Plant.reachable`), in chunks."""
     n = jax.tree_util.tree_leaves(trials)[0].shape[0]
@@ -58,6 +62,9 @@ def tail_table(trace, finite, quantities) -> dict:
         d = stats.distribution(x[:, -1]) or {k: float("nan") for k in ("mean", "p95", "p99", "max")}
         d["p99_over_mean"] = d["p99"] / d["mean"] if d["mean"] > 0 else None
         out[name] = {**d, "worse_than_start": float(np.mean(worse))}
+        # The trials behind the tail, largest final value first (non-finite ones are listed apart).
+        order = [i for i in np.argsort(-x[:, -1], kind="stable") if np.isfinite(x[i, -1])]
+        out[name]["worst"] = [[int(i), float(x[i, -1])] for i in order[:WORST]]
     margin = np.asarray(trace.limit_margin).min(axis=1)
     out["worse_than_start_any"] = float(np.mean(worse_any))
     out["worse_than_start_trials"] = np.nonzero(worse_any)[0].tolist()[:50]
@@ -142,6 +149,8 @@ def main(argv=None) -> int:
         # Indices are positions in the full draw of the seed.
         for k in ("non_finite_trials", "limit_hit_trials", "worse_than_start_trials"):
             table[k] = [int(keep[i]) for i in table[k]]
+        for qn in QUANTITIES[name]:
+            table[qn]["worst"] = [[int(keep[i]), v] for i, v in table[qn]["worst"]]
         table.update(unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall)
         rows[name] = table
         print(f"\n{name}: {keep.size} trials ({(~ok).sum()} unreachable), {wall:.1f} s")
