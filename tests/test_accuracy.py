@@ -18,13 +18,15 @@ missing it.
 
 from __future__ import annotations
 
-import jax
+import functools
+
 import numpy as np
 import pytest
 
 import jaxident
+from jaxident import runner
 from jaxident.plants.analytic import AnalyticPlant
-from jaxident.rollout import Horizon, all_finite, rollout
+from jaxident.rollout import Horizon
 
 pytestmark = pytest.mark.slow
 
@@ -41,17 +43,36 @@ _REQUIREMENTS = {
 }
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+_SEEDS = (0, 1)
+
+
+@functools.cache
+def _all_runs() -> dict:
+    """{(scenario, seed): (trace, all_finite)}: every case in one batch of 8 × 40 trials.
+
+    As `jaxident reproduce` runs its scenarios (`runner.run_scenarios`: the
+    scenarios as per-trial data), so the eight cases cost one compilation and
+    one pass over the 30 s rather than eight.
+    """
+    runs, keys = [], []
+    for name in _REQUIREMENTS:
+        scenario = jaxident.get_scenario(name)
+        for seed in _SEEDS:
+            trials = jaxident.sample_trials(
+                seed, _N_TRIALS, estimate_t=scenario.translate, estimate_k=scenario.rotate
+            )
+            runs.append((scenario, trials))
+            keys.append((name, seed))
+    out, _ = runner.run_scenarios(AnalyticPlant(), jaxident.paper_gains(), runs, _HORIZON)
+    return dict(zip(keys, out, strict=True))
+
+
+@pytest.mark.parametrize("seed", _SEEDS)
 @pytest.mark.parametrize("name", list(_REQUIREMENTS))
 def test_accuracy(name, seed):
     scenario = jaxident.get_scenario(name)
-    trials = jaxident.sample_trials(
-        seed, _N_TRIALS, estimate_t=scenario.translate, estimate_k=scenario.rotate
-    )
-    gains = jaxident.paper_gains()
-    run = jax.jit(jax.vmap(lambda t: rollout(AnalyticPlant(), gains, t, scenario, _HORIZON)))
-    trace = run(trials)
-    bad = [i for i, ok in enumerate(np.asarray(all_finite(trace))) if not ok]
+    trace, finite = _all_runs()[name, seed]
+    bad = [i for i, ok in enumerate(np.asarray(finite)) if not ok]
     assert not bad, f"{name}, seed {seed}: non-finite trials {bad}"
     mean = {
         "theta_t": float(np.mean(np.asarray(trace.theta_t)[:, _AT])),

@@ -87,12 +87,6 @@ def _jax_rollout(run: dict) -> dict:
     return {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
 
 
-def _run_all(settle_steps: int, scenario: str, horizon_s: float) -> dict:
-    """JAX rollout, batch baseline and per-trial baseline on the same trials."""
-    run = _baselines(settle_steps, scenario, horizon_s)
-    return {**run, "jax": _jax_rollout(run)}
-
-
 def _check_against_jax(c: dict, jx: dict, sc) -> dict:
     worst = {
         "theta_t": np.abs(c["theta_t"] - jx["theta_t"]).max(),
@@ -175,11 +169,28 @@ def test_noise_from_numpy_generator(fast):
     assert np.abs(err.mean(0)).max() < 0.1
 
 
+_SETTLED = ("translational", "rotational")
+
+
+@pytest.fixture(scope="module")
+def settled():
+    """{scenario: baselines and JAX rollout}: the default reset (200 settle steps),
+    1 s; both scenarios' JAX rollouts in one mixed batch (one MJX compilation)."""
+    runs = {name: _baselines(200, name, 1.0) for name in _SETTLED}
+    plant = runs[_SETTLED[0]]["plant"]
+    batch = [(runs[n]["scenario"], runs[n]["trials"]) for n in _SETTLED]
+    out, _ = runner.run_scenarios(plant, ji.paper_gains(), batch, ji.Horizon(1.0))
+    for name, (trace, finite) in zip(_SETTLED, out, strict=True):
+        assert np.all(finite)
+        runs[name]["jax"] = {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
+    return runs
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("scenario", ["translational", "rotational"])
-def test_baselines_match_jax_with_settling(scenario):
+@pytest.mark.parametrize("scenario", _SETTLED)
+def test_baselines_match_jax_with_settling(settled, scenario):
     """The default reset (200 settle steps) and the paper's single-DOF scenarios, 1 s."""
-    run = _run_all(200, scenario, 1.0)
+    run = settled[scenario]
     for baseline in ("batch", "loop"):
         _check_against_jax(run[baseline], run["jax"], run["scenario"])
 

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from benchmarks import common, step_profile
 
 # A loop of 10 trips whose body launches: one loop fusion (root: a
@@ -80,6 +82,7 @@ def test_throughput_series_merges_runs_per_plant_device_and_horizon(tmp_path):
     assert json.loads(path.read_text()) == a and not list(tmp_path.glob("*.tmp"))
 
 
+@pytest.mark.slow  # a benchmark tool's rollout compile (~70 s)
 def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     """benchmarks.soak reads --gains like the CLI: the preset runs the loop it names."""
     from benchmarks import soak
@@ -93,5 +96,10 @@ def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     table = data["scenarios"]["rotational"]
     assert table["n"] == 3 and table["non_finite_trials"] == []
     assert 0 < table["theta_k"]["mean"] <= table["theta_k"]["max"]
+    # The tail's trials by index in the draw, largest first, the first of them the max.
+    worst = table["theta_k"]["worst"]
+    assert sorted(i for i, _ in worst) == [0, 1, 2]
+    assert [v for _, v in worst] == sorted((v for _, v in worst), reverse=True)
+    assert worst[0][1] == table["theta_k"]["max"]
     assert soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "soak.json").read_text())["loop"] == "safe"

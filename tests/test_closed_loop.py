@@ -31,7 +31,7 @@ from jaxident import controller, jaxconfig
 from jaxident.geometry import so3_exp
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon, rollout
-from jaxident.scenarios import Scenario
+from jaxident.scenarios import Scenario, ScenarioData
 from jaxident.testing import numpy_ref as nr
 from jaxident.trials import TrialRanges
 from jaxident.types import Gains, ObjectParams, TrialParams
@@ -206,9 +206,7 @@ def test_plant_wrench_matches_reference(seed):
     np.testing.assert_allclose(np.asarray(truth.k), k, atol=_TOL_STATE)
 
 
-@pytest.mark.usefixtures("x64")
-@pytest.mark.parametrize("case", list(_ref_case_params()))
-def test_rollout_matches_numpy_reference(case):
+def _ref_inputs(case):
     name, plant, ranges = _REF_CASES[case]
     scenario = name if isinstance(name, Scenario) else jaxident.get_scenario(name)
     trials = jaxident.sample_trials(
@@ -219,9 +217,47 @@ def test_rollout_matches_numpy_reference(case):
         estimate_k=scenario.rotate,
         dtype=jnp.float64,
     )
+    return scenario, plant, trials
+
+
+# The one-sensor quick cases run as one mixed batch (the scenarios as per-trial
+# `ScenarioData`, as `jaxident reproduce` runs them): one compilation for all.
+# The others run alone, with the scenario static.
+_MIXED_CASES = tuple(
+    c for c, (_, plant, _) in _REF_CASES.items() if plant is _PLANT and c not in _SLOW_CASES
+)
+
+
+@functools.cache
+def _mixed_batch():
+    """{case: its block of the mixed-batch trace} (float64)."""
+    with jax.enable_x64(True):
+        inputs = [_ref_inputs(c) for c in _MIXED_CASES]
+        trials = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *[t for _, _, t in inputs])
+        data = ScenarioData.stack(
+            [sc for sc, _, _ in inputs], [_REF_TRIALS] * len(inputs), dtype=np.float64
+        )
+        horizon = Horizon(_REF_SECONDS, 100.0)
+        gains = jaxident.paper_gains(jnp.float64)
+        run = jax.jit(jax.vmap(lambda t, d: rollout(_PLANT, gains, t, d, horizon)))
+        out = jax.device_get(run(trials, data))
+    n = _REF_TRIALS
+    return {
+        c: jax.tree_util.tree_map(lambda x, i=i: x[i * n : (i + 1) * n], out)
+        for i, c in enumerate(_MIXED_CASES)
+    }
+
+
+@pytest.mark.usefixtures("x64")
+@pytest.mark.parametrize("case", list(_ref_case_params()))
+def test_rollout_matches_numpy_reference(case):
+    scenario, plant, trials = _ref_inputs(case)
     gains = jaxident.paper_gains(jnp.float64)
     horizon = Horizon(_REF_SECONDS, 100.0)
-    out = _rollout_fn(plant, scenario, horizon)(gains, trials)
+    if case in _MIXED_CASES:
+        out = _mixed_batch()[case]
+    else:
+        out = _rollout_fn(plant, scenario, horizon)(gains, trials)
     n_steps = round(_REF_SECONDS / plant.dt)
     per = round(1.0 / (plant.dt * horizon.record_hz))
     ref = nr.closed_loop(
@@ -288,7 +324,11 @@ def _predicted_angle(theta0, gain, amp, freq_hz, T):
     # still close to its start; later the p̂_c error biases τ̃ (the paper's
     # Sec. V: a bias of a few hundredths of a radian), checked by the final
     # bound below.
-    [("translational", 10.0), ("rotational", 2.0)],
+    [
+        ("translational", 10.0),
+        # a compile of its own (~35 s): with the slow set
+        pytest.param("rotational", 2.0, marks=pytest.mark.slow),
+    ],
 )
 def test_convergence_rate_matches_theory(name, check_s):
     scenario = jaxident.get_scenario(name)
@@ -339,6 +379,7 @@ def test_trials_do_not_depend_on_the_batch():
         assert np.array_equal(np.asarray(a)[2:5], np.asarray(b)), jax.tree_util.keystr(path)
 
 
+@pytest.mark.slow  # two float64 compiles (~70 s); quick keeps test_runner's float32 check
 @pytest.mark.usefixtures("x64")
 def test_rollout_does_not_depend_on_the_batch():
     """Trial i's trace is the same in a batch of 3 or of 8.
@@ -395,6 +436,7 @@ def test_rollout_batch_bit_identical_without_fma():
     assert res.stdout.strip().splitlines()[-1] == "IDENTICAL", res.stdout
 
 
+@pytest.mark.slow  # shares the float64 batch-of-3 compile of the batch test
 @pytest.mark.usefixtures("x64")
 def test_same_seed_is_bit_identical():
     _, small, run = _batch_pair(jnp.float64)

@@ -72,6 +72,7 @@ def test_raw_covariance_over_covers_and_sigma_is_finite():
     """The study's claims at small size: the paper's P is far too large an uncertainty
     (median NEES well below χ²₃'s median 2.37), the NIS-scaled one far too small."""
     r = coverage.run(trials=8, seed=0, horizon_s=5.0, sigma0=coverage.SIGMA0_M)
+    assert r["observation"] == "paper" and r["limit_stop"] is None  # the analytic defaults
     for name in coverage.SCENARIOS:
         at = r["scenarios"][name]["at_5s"]
         assert at["raw"]["coverage"] == 1.0 and at["raw"]["median_nees"] < 0.3, at

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from jaxident import adaptive, controller, ects, geometry, kalman, kinematics
-from jaxident.scenarios import SIMULTANEOUS, Scenario
+from jaxident.scenarios import SIMULTANEOUS, Scenario, ScenarioData
 from jaxident.testing import numpy_ref as nr
 from jaxident.types import CtrlState, Gains, Measurement, Uncertainty, paper_gains
 
@@ -398,36 +398,76 @@ _STEP_SCENARIOS = [
 _LOOPS = [("paper", None), ("safe", None), ("robust", 5.0)]
 
 
-@pytest.mark.parametrize("n_sensors", [1, 2])
-@pytest.mark.parametrize("scenario", _STEP_SCENARIOS, ids=lambda s: s.name)
-@pytest.mark.parametrize(
-    "seed, loop",
-    [(seed, _LOOPS[1]) for seed in SEEDS] + [(SEEDS[0], _LOOPS[0]), (SEEDS[0], _LOOPS[2])],
-    ids=lambda x: f"{x[0]}-{x[1]}" if isinstance(x, tuple) else str(x),
-)
-def test_controller_step(seed, scenario, n_sensors, loop):
-    scenario = scenario.with_loop(*loop)
-    rng = np.random.default_rng(seed)
-    state, meas = _random_step_inputs(rng, n_sensors)
-    gains = paper_gains(jnp.float64)._replace(null_gain=jnp.asarray(0.7))
-    dt = 1e-3
-    new, qdot = jax.jit(jax.vmap(lambda s, m: controller.step(gains, s, m, scenario, dt)))(
-        state, meas
-    )
+def _concat(trees):
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *trees)
+
+
+def _check_step_block(gains, state, meas, new, qdot, scenario, dt, what):
+    """One block of B trials of a controller step against the reference."""
     ref_state = {**state._asdict(), "unc": state.unc._asdict()}
     ref_new, ref_qdot = nr.controller_step(
         _gains_dict(gains), ref_state, meas._asdict(), _scenario_dict(scenario), dt
     )
-    _close(qdot, ref_qdot, _TOL_LINALG, "q̇")
+    _close(qdot, ref_qdot, _TOL_LINALG, f"{what}: q̇")
     for name in CtrlState._fields:
         if name != "unc":
-            _close(getattr(new, name), ref_new[name], _TOL_LINALG, f"CtrlState.{name}")
+            _close(getattr(new, name), ref_new[name], _TOL_LINALG, f"{what}: CtrlState.{name}")
     for name in Uncertainty._fields:
-        _close(getattr(new.unc, name), ref_new["unc"][name], _TOL_LINALG, f"unc.{name}")
+        _close(getattr(new.unc, name), ref_new["unc"][name], _TOL_LINALG, f"{what}: unc.{name}")
     ends = np.asarray(new.unc.periods) > state.unc.periods
-    assert 0 < ends.sum() < B  # both branches of the period end are exercised
+    assert 0 < ends.sum() < B, what  # both branches of the period end are exercised
     # What is not commanded is not adapted.
     if not scenario.translate:  # (the robust loop's force loop never adapts t̂)
-        assert np.array_equal(np.asarray(new.t_hat_e2), state.t_hat_e2)
+        assert np.array_equal(np.asarray(new.t_hat_e2), state.t_hat_e2), what
     if not scenario.rotate:
-        assert np.array_equal(np.asarray(new.k_hat_e2), state.k_hat_e2)
+        assert np.array_equal(np.asarray(new.k_hat_e2), state.k_hat_e2), what
+
+
+def _blocks(tree, n):
+    """``tree`` (leading axis n·B) as n blocks of B trials."""
+    return [
+        jax.tree_util.tree_map(lambda x, i=i: np.asarray(x)[i * B : (i + 1) * B], tree)
+        for i in range(n)
+    ]
+
+
+_STEP_GAINS = lambda: paper_gains(jnp.float64)._replace(null_gain=jnp.asarray(0.7))  # noqa: E731
+_STEP_DT = 1e-3
+
+
+@pytest.mark.parametrize("n_sensors", [1, 2])
+@pytest.mark.parametrize("scenario", _STEP_SCENARIOS, ids=lambda s: s.name)
+def test_controller_step(scenario, n_sensors):
+    """The default loop, the scenario static (Python branches); one block of B per seed."""
+    inputs = [_random_step_inputs(np.random.default_rng(seed), n_sensors) for seed in SEEDS]
+    state, meas = _concat([s for s, _ in inputs]), _concat([m for _, m in inputs])
+    gains = _STEP_GAINS()
+    new, qdot = jax.jit(jax.vmap(lambda s, m: controller.step(gains, s, m, scenario, _STEP_DT)))(
+        state, meas
+    )
+    blocks = zip(_blocks(new, len(SEEDS)), _blocks(qdot, len(SEEDS)), strict=True)
+    for seed, (s, m), (n, q) in zip(SEEDS, inputs, blocks, strict=True):
+        _check_step_block(gains, s, m, n, q, scenario, _STEP_DT, f"{scenario.name}, seed {seed}")
+
+
+@pytest.mark.parametrize("n_sensors", [1, 2])
+def test_controller_step_with_every_loop_as_data(n_sensors):
+    """Every scenario × loop in one batch, the flags as per-trial data (`ScenarioData`).
+
+    One compilation instead of nine; `tests/test_loops.py` checks the data path
+    against the static one step by step.
+    """
+    cases = [(sc.with_loop(*loop), loop) for sc in _STEP_SCENARIOS for loop in _LOOPS]
+    inputs = [_random_step_inputs(np.random.default_rng(SEEDS[0]), n_sensors) for _ in cases]
+    state, meas = _concat([s for s, _ in inputs]), _concat([m for _, m in inputs])
+    # float64 amplitudes, as the reference reads them from the `Scenario`s
+    data = ScenarioData.stack([sc for sc, _ in cases], [B] * len(cases), dtype=np.float64)
+    assert data.limit_stop is None  # (none of these loops slows down at the limits)
+    gains = _STEP_GAINS()
+    new, qdot = jax.jit(jax.vmap(lambda s, m, d: controller.step(gains, s, m, d, _STEP_DT)))(
+        state, meas, data
+    )
+    for (sc, loop), (s, m), n, q in zip(
+        cases, inputs, _blocks(new, len(cases)), _blocks(qdot, len(cases)), strict=True
+    ):
+        _check_step_block(gains, s, m, n, q, sc, _STEP_DT, f"{sc.name}, loop {loop}")

@@ -11,8 +11,8 @@ import jaxident as ji
 from jaxident import controller, ects, runner
 from jaxident.cli import options
 from jaxident.plants.analytic import AnalyticPlant
-from jaxident.plants.factory import default_limit_stop
-from jaxident.scenarios import LOOPS, ScenarioData
+from jaxident.plants.factory import default_limit_stop, plant_scenario
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS, ScenarioData
 
 _TOL_LINALG = 1e-9  # float64 against NumPy
 _TOL_F32 = 1e-4  # float32 step against its float64 value [rad/s]
@@ -154,6 +154,23 @@ def test_limit_stop_default_is_the_plants_and_off_with_the_papers_loop():
         default_limit_stop("pr2", "safe")
 
 
+def test_plant_scenario_is_what_the_commands_run_on_that_plant():
+    """`plant_scenario`: the loop, and the plant's observation model and slow-down."""
+    mjx = plant_scenario("mjx", "rotational")
+    assert (mjx.loop, mjx.observation, mjx.limit_stop) == (DEFAULT_LOOP, "robust", 0.05)
+    paper = plant_scenario("mjx", "simultaneous", "paper", max_force=20.0)
+    assert (paper.observation, paper.limit_stop, paper.max_force) == ("robust", None, 20.0)
+    assert paper == ji.get_scenario("simultaneous").with_loop("paper", 20.0).with_observation(
+        "robust"
+    )
+    assert plant_scenario("analytic", "translational") == ji.get_scenario("translational")
+    with pytest.raises(ValueError, match="unknown plant 'pr2'"):
+        plant_scenario("pr2", "rotational")
+    with pytest.raises(ValueError, match="unknown loop 'fast'"):
+        plant_scenario("mjx", "rotational", "fast")
+
+
+@pytest.mark.slow  # two rollout compilations (~65 s)
 def test_limit_stop_leaves_a_plant_without_joint_limits_unchanged():
     """The analytic plant's joints are unlimited: the slow-down never acts."""
     sc = ji.get_scenario("simultaneous")

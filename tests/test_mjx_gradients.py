@@ -89,13 +89,19 @@ def _fd_and_grad(dtype=jnp.float64, step=_FD_STEP):
     plant, trials = _plant_and_trials(dtype)
     loss_fn = _loss_fn(plant, _HORIZON)
     u0 = _u0(dtype)
-    loss = jax.jit(loss_fn)
     g = np.asarray(jax.jit(jax.grad(loss_fn))(u0, trials))
-    fd = np.empty(len(NAMES))
-    for i in range(len(NAMES)):
-        e = jnp.zeros_like(u0).at[i].set(step)
-        fd[i] = (loss(u0 + e, trials) - loss(u0 - e, trials)) / (2 * step)
-    return g, fd
+    return g, central_differences(loss_fn, u0, trials, step)
+
+
+def central_differences(loss_fn, u0, trials, step):
+    """(L(u0 + h e_i) − L(u0 − h e_i)) / 2h for every i, the 2n losses as one
+    batch (vmapped over u): one compilation and one pass over the horizon."""
+    n = u0.shape[0]
+    e = step * jnp.eye(n, dtype=u0.dtype)
+    losses = np.asarray(
+        jax.jit(jax.vmap(loss_fn, in_axes=(0, None)))(jnp.concatenate([u0 + e, u0 - e]), trials)
+    )
+    return (losses[:n] - losses[n:]) / (2 * step)
 
 
 # Smallest |∂L/∂log α| / max_i |∂L/∂log gain_i| that counts as informative.
@@ -175,10 +181,12 @@ def test_import_leaves_user_xla_flags_alone():
 
 @pytest.mark.slow
 def test_import_sets_scheduler_flag_and_big_mjx_batch_runs():
-    """Without user flags, importing jaxident lets a vmapped batch of 256 run on CPU.
+    """Without user flags, importing jaxident lets a vmapped batch of 1024 run on CPU,
+    in float64 (x64) as in float32.
 
     On jaxlib 0.10 the first call of such a batch deadlocks under the
     concurrency-optimised scheduler; the timeout turns a deadlock into a failure.
+    (One run for both properties: the big batch in float64 compiles once.)
     """
     out = _run(
         f"""
@@ -187,22 +195,25 @@ def test_import_sets_scheduler_flag_and_big_mjx_batch_runs():
         import jaxident
         assert os.environ["XLA_FLAGS"] == {_FLAG!r}, os.environ["XLA_FLAGS"]
         import jax, jax.numpy as jnp, numpy as np
+        jax.config.update("jax_enable_x64", True)
         from jaxident.plants.mjx import MJXPlant
-        p = MJXPlant.create(settle_steps=2)
+        p = MJXPlant.create(settle_steps=5)
         r = p.trial_ranges()
-        tr = jaxident.sample_trials(0, 256, r)
+        tr = jaxident.sample_trials(0, 1024, r, dtype=jnp.float64)
         def run(t):
             s = p.reset(t)
-            s = jax.lax.fori_loop(0, 3, lambda i, s: p.step(s, jnp.full(14, 0.01)), s)
-            return p.measure(s), p.weld_error(s)
-        meas, weld = jax.jit(jax.vmap(run))(tr)
+            s = jax.lax.fori_loop(0, 5, lambda i, s: p.step(s, jnp.full(14, 0.01)), s)
+            return p.measure(s), p.truth(s), p.weld_error(s)
+        meas, truth, weld = jax.jit(jax.vmap(run))(tr)
         assert jax.devices()[0].platform == "cpu"
+        assert meas.f.dtype == jnp.float64 and meas.f.shape == (1024, 1, 3)
         finite = meas._replace(q_lo=meas.q, q_hi=meas.q)  # the limits hold ±inf
         assert all(bool(jnp.isfinite(x).all()) for x in jax.tree_util.tree_leaves(finite))
-        assert meas.f.shape == (256, 1, 3) and bool(jnp.isfinite(weld).all())
+        assert all(bool(jnp.isfinite(x).all()) for x in jax.tree_util.tree_leaves(truth))
+        assert float(jnp.median(weld)) < 1e-4, float(jnp.median(weld))
         print("ok")
         """,
         _env_without_xla_flags(),
-        timeout=900,
+        timeout=1800,
     )
     assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-3000:]

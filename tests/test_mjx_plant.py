@@ -1,9 +1,8 @@
-"""The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs."""
+"""The MJX plant: closed chain at reset, agreement with MuJoCo C, wrench signs.
 
-import os
-import subprocess
-import sys
-import textwrap
+(A float64 batch of 1024 trials: tests/test_mjx_gradients.py, with the import's
+scheduler flag.)
+"""
 
 import jax
 import jax.numpy as jnp
@@ -11,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from jaxident import jaxconfig, models
+from jaxident import models
 from jaxident.plants import scene
 from jaxident.plants.mjx import MJXPlant, check_reachable
 from jaxident.trials import TrialRanges, sample_trials
@@ -76,6 +75,7 @@ def _settle(step, state, n=300):
     return state
 
 
+@pytest.mark.slow  # the vmapped reset's cold compile (~130 s of the quick run)
 def test_reset_closes_the_chain(plant, trials, states):
     assert np.all(np.asarray(states.ik_error) < _IK_TOL), states.ik_error
     weld = jax.vmap(plant.weld_error)(states)
@@ -96,6 +96,7 @@ def test_reset_closes_the_chain(plant, trials, states):
     assert meas.J.shape == (_N_TRIALS, 12, 14) and meas.f.shape == (_N_TRIALS, 2, 3)
 
 
+@pytest.mark.slow  # the vmapped reset's cold compile (~130 s of the quick run)
 def test_jacobian_matches_mujoco_c(plant, trials, states, measure):
     s, tr = _take(states, 0), _take(trials, 0)
     meas = measure(s)
@@ -223,6 +224,7 @@ def test_push_into_constraint_gives_force_along_push(plant, states, step, measur
     assert df[1] @ u < -_PUSH_MIN_FORCE, df  # the rod hand holds against it
 
 
+@pytest.mark.slow  # the vmapped reset's cold compile (~130 s of the quick run)
 def test_noise_and_bias(plant, states):
     bias = jnp.asarray([[1.0, -2.0, 0.5, 0.1, 0.0, -0.1], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]])
     s = _take(states, 0)
@@ -268,33 +270,3 @@ def test_default_reset_settles():
     f = np.asarray(plant.measure(s).f).sum(0)
     moving = sum(plant.mj_model.body(n).mass[0] for n in (scene.SLIDER_BODY, scene.ROD_BODY))
     assert np.abs(f - [0.0, 0.0, moving * 9.81]).max() < 0.1
-
-
-@pytest.mark.slow
-def test_runs_under_x64_and_in_big_batches():
-    code = textwrap.dedent(
-        """
-        import jax, jax.numpy as jnp, numpy as np
-        jax.config.update("jax_enable_x64", True)
-        from jaxident.plants.mjx import MJXPlant
-        from jaxident.trials import sample_trials
-        p = MJXPlant.create(settle_steps=5)
-        r = p.trial_ranges()
-        tr = sample_trials(0, 1024, r, dtype=jnp.float64)
-        def run(t):
-            s = p.reset(t)
-            s = jax.lax.fori_loop(0, 5, lambda i, s: p.step(s, jnp.zeros(14)), s)
-            return p.measure(s), p.truth(s), p.weld_error(s)
-        meas, truth, weld = jax.jit(jax.vmap(run))(tr)
-        assert meas.f.dtype == jnp.float64
-        finite = meas._replace(q_lo=meas.q, q_hi=meas.q)  # the limits hold ±inf
-        assert all(bool(jnp.isfinite(x).all()) for x in jax.tree_util.tree_leaves(finite))
-        assert float(jnp.median(weld)) < 1e-4, float(jnp.median(weld))
-        print("ok")
-        """
-    )
-    env = dict(os.environ, XLA_FLAGS=jaxconfig.CPU_XLA_FLAGS)
-    out = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=1800
-    )
-    assert out.returncode == 0 and "ok" in out.stdout, out.stderr[-3000:]

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 from mujoco import mjx
 
 from jaxident import models
@@ -82,6 +83,7 @@ def test_nominal_trial_reproduces_the_mjcf():
         assert err < _FIELD_TOL, (name, err)
 
 
+@pytest.mark.slow  # an MJX kinematics compile over 1024 models (~45 s)
 def test_vmapped_models_hold_distinct_objects():
     """One vmapped call over 1024 models batched only on the TrialFields."""
     m = models.load_model()

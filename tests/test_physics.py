@@ -183,6 +183,7 @@ _MIXED = PhysicsRanges().replace(
 )
 
 
+@pytest.mark.slow  # a rollout compile of its own (~40 s)
 def test_mixed_physics_batch_equals_each_trial_alone():
     """Trial i of a batch whose physics differs per trial is trial i run where its
     physics is the only value (every trial of the batch has it): same lane, same

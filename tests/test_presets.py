@@ -12,7 +12,7 @@ import pytest
 
 from jaxident import cli, gains_io, presets
 from jaxident.cli import options
-from jaxident.plants.factory import JOINT_OBSERVATION
+from jaxident.plants.factory import JOINT_OBSERVATION, default_limit_stop
 from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.studies import preset as study
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
@@ -70,6 +70,10 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
     # Each plant's rows were made with the observation model of its joint (--observation's default).
     plants = data["heldout"]["table"]
     assert settings.pop("observations") == {p: JOINT_OBSERVATION[p] for p in plants}
+    # and its joint-limit slow-down (recorded since 2026-12-21; the shipped file predates it,
+    # and its analytic rows had none: the plant has no joint limits).
+    stops = {p: {g: default_limit_stop(p, loop) for g, loop in loops.items()} for p in plants}
+    assert settings.pop("limit_stops", stops) == stops
     assert settings == {**study.HELDOUT, "initial_errors": list(study.HELDOUT["initial_errors"])}
     # The table was made with the loop the preset is shipped for (the paper's gains: the default).
     assert loops == {"paper": DEFAULT_LOOP, "tuned": data["loop"]}

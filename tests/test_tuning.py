@@ -82,12 +82,10 @@ def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
         flat, unravel = ravel_pytree(u0)
         f = lambda x, fx=fixed, lim=limits, unr=unravel: ev(unr(x), fx, trials, lim)[0]
         gflat = np.asarray(ravel_pytree(g)[0])
-        fd = np.array(
-            [
-                (f(flat + FD_STEP * e) - f(flat - FD_STEP * e)) / (2 * FD_STEP)
-                for e in np.eye(flat.size)
-            ]
-        )
+        # the 2n perturbed losses as one batch: one compilation, one pass
+        e = FD_STEP * jnp.eye(flat.size, dtype=flat.dtype)
+        losses = np.asarray(jax.jit(jax.vmap(f))(jnp.concatenate([flat + e, flat - e])))
+        fd = (losses[: flat.size] - losses[flat.size :]) / (2 * FD_STEP)
         floor = FD_FLOOR * np.max(np.abs(fd)) if case == "penalties" else 0.0
         err = np.abs(gflat - fd) / np.maximum(np.abs(fd), max(floor, 1e-300))
         # ravel_pytree flattens a dict in sorted key order.
@@ -283,6 +281,7 @@ def test_reference_motion_is_a_free_parameter_of_one_scenario():
         _cfg(scenario="all", batch=3, val_trials=3, free=("v_amp",)).check()
 
 
+@pytest.mark.slow  # three loss compilations (~40 s)
 def test_tuned_reference_motion_runs_as_the_static_one():
     """The loss with the motion as a traced free parameter equals the loss of the
     scenario with those values written in (forward only, 0.2 s)."""
@@ -356,24 +355,34 @@ def test_resume_with_other_settings_is_refused(tmp_path):
         tuning.tune(other_start, plant, ranges, out=tmp_path, resume=True, log=None)
 
 
-def test_start_gains_file_is_where_the_run_starts(tmp_path):
-    """--start-gains reads a tuned.json; the run starts there (not at the paper's gains)."""
+def _start_gains_file(tmp_path) -> str:
+    """``--start-gains`` of a tuned.json with γ_t and Q, as the command parses it."""
     from jaxident import cli
 
     path = tmp_path / "tuned.json"
     path.write_text(json.dumps({"tuned": {"gamma_t": 2500.0, "Q": (5.0 * np.eye(3)).tolist()}}))
     args = cli.build_parser().parse_args(["tune", "--start-gains", str(path), "--steps", "1"])
-    cfg = cli_tune.config_from_args(args)
-    g = tuning.gains_from_json(cfg.start_gains)
+    return cli_tune.config_from_args(args).start_gains
+
+
+def test_start_gains_file_gives_its_gains_and_the_papers_elsewhere(tmp_path):
+    g = tuning.gains_from_json(_start_gains_file(tmp_path))
     assert float(g.gamma_t) == 2500.0 and float(g.Q[1, 1]) == 5.0
     assert float(g.gamma_k) == float(paper_gains().gamma_k)  # not in the file: the paper's
-    plant, ranges = analytic()
-    res = tuning.tune(_cfg(start_gains=cfg.start_gains), plant, ranges, log=None, stop_after=0)
-    assert float(res.fixed.gamma_t) == 2500.0 and float(res.fixed.Q[0, 0]) == 5.0
-    assert abs(float(res.u["gamma_t"]) - np.log(2500.0)) < 2 * _cfg().lr  # one Adam step away
+    path = tmp_path / "tuned.json"
     path.write_text(json.dumps({"tuned": {"gamma_z": 1.0}}))
     with pytest.raises(ValueError, match=r"unknown gains \['gamma_z'\]; valid: .*gamma_t"):
         gains_io.load_gains(path)
+
+
+@pytest.mark.slow  # a tuning step (the compile test_resume_gives_the_same_parameters shares)
+def test_start_gains_file_is_where_the_run_starts(tmp_path):
+    """--start-gains reads a tuned.json; the run starts there (not at the paper's gains)."""
+    plant, ranges = analytic()
+    cfg = _cfg(start_gains=_start_gains_file(tmp_path))
+    res = tuning.tune(cfg, plant, ranges, log=None, stop_after=0)
+    assert float(res.fixed.gamma_t) == 2500.0 and float(res.fixed.Q[0, 0]) == 5.0
+    assert abs(float(res.u["gamma_t"]) - np.log(2500.0)) < 2 * _cfg().lr  # one Adam step away
 
 
 def test_checkpoint_mode_is_a_tune_option_that_resume_allows_changing():
@@ -511,8 +520,18 @@ def test_new_checkpoint_without_a_gains_field_resumes(legacy_run):
     _check_same_end(_resume(legacy_run), _expected())
 
 
+def _convert(out: Path) -> None:
+    """Rewrite the legacy checkpoint in ``out`` in the new format, as a resume
+    does before its first step (without compiling that step)."""
+    cfg = tuning.TuneConfig.from_json(json.loads((out / tuning.CONFIG_FILE).read_text()))
+    u0 = tuning.to_unconstrained(paper_gains(), cfg.free, cfg.scenario_object())
+    state = checkpoint.load_state(out, tuning.optimizer(cfg).init(u0), paper_gains())
+    checkpoint.save_state(out, state)
+    assert not (out / checkpoint.LEGACY_CHECKPOINT_FILE).exists()
+
+
 def test_checkpoint_with_an_unknown_gains_field_is_refused(legacy_run):
-    _resume(legacy_run)  # converts to the new format
+    _convert(legacy_run)
     path = legacy_run / checkpoint.CHECKPOINT_FILE
     _rewrite_npz(path, lambda a: a.update({"fixed/gamma_z": np.float32(1.0)}))
     with pytest.raises(ValueError, match=r"Gains fields this version does not know: \['gamma_z'\]"):
@@ -520,7 +539,7 @@ def test_checkpoint_with_an_unknown_gains_field_is_refused(legacy_run):
 
 
 def test_unreadable_checkpoint_names_the_file(legacy_run):
-    _resume(legacy_run)
+    _convert(legacy_run)
     (legacy_run / checkpoint.CHECKPOINT_FILE).write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match=r"checkpoint\.npz is not a readable tuning checkpoint"):
         _resume(legacy_run)

@@ -243,6 +243,7 @@ class _NaNPlant:
         return m._replace(f=jnp.where(hit, jnp.nan, m.f))
 
 
+@pytest.mark.slow  # a rollout compile of its own (~40 s)
 @pytest.mark.usefixtures("strict")
 def test_all_finite_flags_the_poisoned_trial_only():
     trials = jaxident.sample_trials(0, 4)
