@@ -14,7 +14,9 @@ and with them the F/T readings, drift apart slowly. Measured on these trials
   0.5 s, settle_steps = 0     4.8e-3   8.9e-4    4.3e-6, 2.7e-6    7.1e-6    1.3e-6
   1 s, settle_steps = 200     6.2e-3   7.9e-4    7.4e-6, 1.2e-5    2.5e-5    1.9e-6
 
-for forces of 0.7–3.4 N: 0.1–0.3 % of the peak force. The differences grow
+for forces of 0.7–3.4 N: 0.1–0.3 % of the peak force. The slow tests compare
+the second configuration (the plant's default reset), in all three scenarios
+in one JAX batch; the first is the quick tests' C-only fixture. The differences grow
 with time (the plants' states drift apart through the closed loop). The
 bounds below hold the 1 s runs with a margin of 3–5×; a disagreement beyond
 them is a bug, not a tolerance to widen. The estimates must also move by
@@ -79,14 +81,6 @@ def _baselines(settle_steps: int, scenario: str, horizon_s: float) -> dict:
     }
 
 
-def _jax_rollout(run: dict) -> dict:
-    """The JAX rollout of the baselines' trials (its compile: ~2 min cold on 2 cores)."""
-    rollout = runner.batched_rollout(run["plant"], run["scenario"], ji.Horizon(run["horizon_s"]))
-    trace, finite = jax.jit(rollout)(ji.paper_gains(), run["trials"])
-    assert np.all(np.asarray(finite))
-    return {k: np.asarray(v, np.float64) for k, v in trace._asdict().items()}
-
-
 def _check_against_jax(c: dict, jx: dict, sc) -> dict:
     worst = {
         "theta_t": np.abs(c["theta_t"] - jx["theta_t"]).max(),
@@ -122,22 +116,11 @@ def fast():
     return _baselines(0, "simultaneous", 0.5)
 
 
-@pytest.fixture(scope="module")
-def fast_jax(fast):
-    return _jax_rollout(fast)
-
-
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
 def test_batch_baseline_equals_loop_baseline(fast):
     """mujoco.batch with per-simulation fields is MuJoCo C one trial at a time."""
     for k in fast["batch"]:
         np.testing.assert_allclose(fast["batch"][k], fast["loop"][k], rtol=0, atol=1e-12)
-
-
-@pytest.mark.slow  # the MJX rollout's cold compile (115 s of the quick suite's 10 min)
-@pytest.mark.parametrize("baseline", ["batch", "loop"])
-def test_baseline_matches_jax_simultaneous(fast, fast_jax, baseline):
-    _check_against_jax(fast[baseline], fast_jax, fast["scenario"])
 
 
 def test_trial_models_match_trial_mj_model(fast):
@@ -169,13 +152,13 @@ def test_noise_from_numpy_generator(fast):
     assert np.abs(err.mean(0)).max() < 0.1
 
 
-_SETTLED = ("translational", "rotational")
+_SETTLED = ("translational", "rotational", "simultaneous")
 
 
 @pytest.fixture(scope="module")
 def settled():
     """{scenario: baselines and JAX rollout}: the default reset (200 settle steps),
-    1 s; both scenarios' JAX rollouts in one mixed batch (one MJX compilation)."""
+    1 s; the scenarios' JAX rollouts in one mixed batch (one MJX compilation)."""
     runs = {name: _baselines(200, name, 1.0) for name in _SETTLED}
     plant = runs[_SETTLED[0]]["plant"]
     batch = [(runs[n]["scenario"], runs[n]["trials"]) for n in _SETTLED]
@@ -189,7 +172,7 @@ def settled():
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", _SETTLED)
 def test_baselines_match_jax_with_settling(settled, scenario):
-    """The default reset (200 settle steps) and the paper's single-DOF scenarios, 1 s."""
+    """The default reset (200 settle steps) and the paper's three scenarios, 1 s."""
     run = settled[scenario]
     for baseline in ("batch", "loop"):
         _check_against_jax(run[baseline], run["jax"], run["scenario"])

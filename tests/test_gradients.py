@@ -16,6 +16,7 @@ import pytest
 import jaxident
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon, rollout
+from jaxident.testing.finite_differences import central_differences
 
 # Central differences in u = log p with step 1e-4: truncation O(1e-8 L''') and
 # rounding 1e-16 / 1e-4; measured agreement is ~1e-6, the bound 1e-3.
@@ -64,15 +65,12 @@ def _u0(dtype):
 def test_gradient_matches_finite_differences_and_vmap():
     trials = jaxident.sample_trials(0, _N_TRIALS, dtype=jnp.float64)
     u0 = _u0(jnp.float64)
-    loss = jax.jit(_loss)
-    grad = jax.jit(jax.grad(_loss))
+    vg = jax.jit(jax.value_and_grad(_loss))  # one compilation for the loss and its gradient
+    grad = lambda u, tr: vg(u, tr)[1]  # noqa: E731
     g = np.asarray(grad(u0, trials))
     assert np.all(np.isfinite(g)), g
 
-    fd = np.empty(len(NAMES))
-    for i in range(len(NAMES)):
-        e = jnp.zeros_like(u0).at[i].set(_FD_STEP)
-        fd[i] = (loss(u0 + e, trials) - loss(u0 - e, trials)) / (2 * _FD_STEP)
+    fd = central_differences(lambda u: vg(jnp.asarray(u), trials)[0], u0, _FD_STEP)
     for i, name in enumerate(NAMES):
         assert abs(g[i] - fd[i]) <= _TOL_GRAD * abs(fd[i]), (
             f"dL/dlog {name}: autodiff {g[i]:.6e}, central differences {fd[i]:.6e}"

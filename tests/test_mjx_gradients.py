@@ -32,6 +32,7 @@ import jaxident
 from jaxident import jaxconfig
 from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon, rollout
+from jaxident.testing.finite_differences import central_differences
 
 # Central differences in u = log p with step 1e-4. Measured in float64, the
 # autodiff gradient agrees with them to ≤ 1e-5 relative for every parameter
@@ -85,23 +86,17 @@ def _loss_fn(plant, horizon):
 
 
 def _fd_and_grad(dtype=jnp.float64, step=_FD_STEP):
-    """(autodiff gradient, central differences) of the loss at the paper's gains."""
+    """(autodiff gradient, central differences) of the loss at the paper's gains.
+
+    One compilation (`jax.value_and_grad`): the differences use its loss value
+    at the perturbed points, the gradient its reverse pass at u0.
+    """
     plant, trials = _plant_and_trials(dtype)
-    loss_fn = _loss_fn(plant, _HORIZON)
+    vg = jax.jit(jax.value_and_grad(_loss_fn(plant, _HORIZON)))
     u0 = _u0(dtype)
-    g = np.asarray(jax.jit(jax.grad(loss_fn))(u0, trials))
-    return g, central_differences(loss_fn, u0, trials, step)
-
-
-def central_differences(loss_fn, u0, trials, step):
-    """(L(u0 + h e_i) − L(u0 − h e_i)) / 2h for every i, the 2n losses as one
-    batch (vmapped over u): one compilation and one pass over the horizon."""
-    n = u0.shape[0]
-    e = step * jnp.eye(n, dtype=u0.dtype)
-    losses = np.asarray(
-        jax.jit(jax.vmap(loss_fn, in_axes=(0, None)))(jnp.concatenate([u0 + e, u0 - e]), trials)
-    )
-    return (losses[:n] - losses[n:]) / (2 * step)
+    g = np.asarray(vg(u0, trials)[1])
+    fd = central_differences(lambda u: vg(jnp.asarray(u), trials)[0], u0, step)
+    return g, fd
 
 
 # Smallest |∂L/∂log α| / max_i |∂L/∂log gain_i| that counts as informative.

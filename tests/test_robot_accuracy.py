@@ -2,7 +2,7 @@
 
 The robot (``tests/robots/six_dof_pair.xml``): two 6-joint arms on separate
 pedestals, with its own servos; its nominal grasp is found by the scene
-builder (no hand-written poses). 40 trials per scenario, 30 s, paper gains,
+builder (no hand-written poses). 40 trials per scenario, 25 s (the bars' time), paper gains,
 seed 0. Bars (mean at 25 s, as tests/test_accuracy.py on the analytic plant):
 
 | scenario              | bar          |
@@ -39,7 +39,9 @@ SITES = dict(rod_site="a_tcp", surface_site="b_tcp")
 SENSOR_SITES = dict(rod_ft_site="a_flange", surface_ft_site="b_flange")
 
 _N_TRIALS = 40
-_HORIZON_S = 30.0
+# The bars are at 25 s: the run ends at the sample of 25 s (samples sit at the
+# start of each 10 ms period), which spares the CI 5 s of simulation per trial.
+_HORIZON_S = 25.01
 _SEED = 0
 # Bars this robot is known to miss with the default loop (the paper's gains;
 # measured 2026-12-15: rotational θ_k 0.052, carried by three trials with

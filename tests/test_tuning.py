@@ -20,6 +20,7 @@ from jaxident.cli import tune as cli_tune
 from jaxident.plants.analytic import AnalyticPlant
 from jaxident.rollout import Horizon
 from jaxident.scenarios import get_scenario
+from jaxident.testing.finite_differences import central_differences
 from jaxident.trials import TrialRanges, sample_trials
 from jaxident.tuning import checkpoint
 from jaxident.types import paper_gains
@@ -80,12 +81,10 @@ def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
         (_, aux), g = vg(u0, fixed, trials, limits)
         assert (float(aux["penalty"]) > 0.0) == (case == "penalties")
         flat, unravel = ravel_pytree(u0)
-        f = lambda x, fx=fixed, lim=limits, unr=unravel: ev(unr(x), fx, trials, lim)[0]
         gflat = np.asarray(ravel_pytree(g)[0])
-        # the 2n perturbed losses as one batch: one compilation, one pass
-        e = FD_STEP * jnp.eye(flat.size, dtype=flat.dtype)
-        losses = np.asarray(jax.jit(jax.vmap(f))(jnp.concatenate([flat + e, flat - e])))
-        fd = (losses[: flat.size] - losses[flat.size :]) / (2 * FD_STEP)
+        # the compiled evaluation at the 2n perturbed points (no compilation of its own)
+        f = lambda x, fx=fixed, lim=limits, unr=unravel: ev(unr(jnp.asarray(x)), fx, trials, lim)[0]  # noqa: E731
+        fd = central_differences(f, flat, FD_STEP)
         floor = FD_FLOOR * np.max(np.abs(fd)) if case == "penalties" else 0.0
         err = np.abs(gflat - fd) / np.maximum(np.abs(fd), max(floor, 1e-300))
         # ravel_pytree flattens a dict in sorted key order.
