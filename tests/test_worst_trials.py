@@ -15,7 +15,7 @@ import pytest
 
 import jaxident as ji
 from jaxident.gains_io import load_gains, loop_for
-from jaxident.plants.factory import default_limit_stop, default_observation
+from jaxident.plants.factory import default_limit_stop, default_observation, plant_scenario
 from jaxident.plants.mjx import MJXPlant
 from jaxident.report import LIMIT_HIT_MARGIN
 from jaxident.rollout import all_finite
@@ -57,13 +57,7 @@ LIMIT_STOP = default_limit_stop("mjx", "safe")
 
 def _default(name, gains):
     """Scenario ``name`` as ``--plant mjx --gains gains`` runs it."""
-    loop = loop_for(gains)
-    return (
-        ji.get_scenario(name)
-        .with_loop(loop)
-        .with_observation(OBSERVATION)
-        .with_limit_stop(default_limit_stop("mjx", loop))
-    )
+    return plant_scenario("mjx", name, loop_for(gains))
 
 
 def _cases():
@@ -98,7 +92,12 @@ def _draw(plant, sc, indices):
         ji.sample_trials(SEED, 1, plant.trial_ranges(), 0.15, sc.translate, sc.rotate, start=i)
         for i in indices
     ]
-    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *one)
+    return _cat(one)
+
+
+def _cat(trees):
+    """The trees' leaves joined along the leading (trial) axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *trees)
 
 
 @pytest.fixture(scope="module")
@@ -112,8 +111,7 @@ def runs(plant):
     cases = _cases()
     trials = [_draw(plant, sc, idx) for _, _, sc, idx in cases]
     counts = [int(t.p_e2.shape[0]) for t in trials]
-    cat = lambda trees: jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *trees)  # noqa: E731
-    gains = cat(
+    gains = _cat(
         [
             jax.tree_util.tree_map(
                 lambda x, n=n: jnp.broadcast_to(x, (n, *jnp.shape(x))), load_gains(g)
@@ -127,7 +125,7 @@ def runs(plant):
         trace = ji.rollout(plant, g, trial, scenario, HORIZON)
         return trace, all_finite(trace)
 
-    trace, finite = jax.device_get(jax.jit(jax.vmap(one))(gains, cat(trials), data))
+    trace, finite = jax.device_get(jax.jit(jax.vmap(one))(gains, _cat(trials), data))
     bounds = np.cumsum([0, *counts])
     return {
         name: (sc, jax.tree_util.tree_map(lambda x, a=a, b=b: x[a:b], trace), finite[a:b])
