@@ -10,13 +10,15 @@
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
+#   bash benchmarks/gpu.sh sensors   # one vs two sensors on the MJX plant with the preset, 200 trials
+#   bash benchmarks/gpu.sh coverage  # the calibration of Σ and the bounds on the MJX plant, 200 trials
 # Results land in ${OUT:-results}/gpu-<step>/. Every step runs the plant's default observation
 # model (`robust` on MJX, docs/ALGORITHM.md §2.8) and joint-limit slow-down (0.05 on MJX with the
 # safe and robust loops since 2026-12-20; `limits` names it explicitly, so its rows stay comparable
 # with the soak before that); soak.json records both. SCENARIOS=a,b narrows the
 # soak steps to those scenarios (to split a step over calls).
 set -euo pipefail
-step=${1:?step: soak, soak2, maxforce, soakp, limits, speed or heldout}
+step=${1:?step: soak, soak2, maxforce, soakp, limits, speed, heldout, sensors or coverage}
 out=${OUT:-results}/gpu-$step
 mkdir -p "$out"
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -58,5 +60,11 @@ case $step in
   heldout)
     python3 -m jaxident.studies.preset heldout --plants mjx --initial-errors 0.15 \
       --out "$out/heldout_mjx" 2>&1 | tee "$out/heldout.log" ;;
+  sensors)
+    python3 -m jaxident.studies.sensors --plant mjx --gains tuned --trials 200 \
+      --out "$out/sensors_mjx_tuned" 2>&1 | tee "$out/sensors.log" ;;
+  coverage)
+    python3 -m jaxident.studies.coverage --plant mjx --trials 200 --seed 1 \
+      --out "$out/coverage_mjx" 2>&1 | tee "$out/coverage.log" ;;
   *) echo "unknown step $step" >&2; exit 2 ;;
 esac

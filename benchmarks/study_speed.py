@@ -10,8 +10,12 @@ included), its peak resident memory read from ``os.wait4``'s rusage:
   ``--before PATH`` runs it from another checkout (the code before the study
   existed) for the comparison the issue asks for.
 
-Throughput is trials × simulated seconds per wall second. Run from the
-repository root, e.g. on the 2-core CPU::
+Throughput is trials × simulated seconds per wall second. A case counts as
+run when it wrote its ``summary.json`` (exit code 0, or 1 where some trial
+was not finite); otherwise its output's tail is printed and the benchmark
+exits 1. The child processes see this checkout in front of the caller's
+``PYTHONPATH`` (a machine whose packages sit in a directory on the path).
+Run from the repository root, e.g. on the 2-core CPU::
 
     python -m benchmarks.study_speed --trials 1000 --cases study3,reproduce
     python -m benchmarks.study_speed --trials 65536 --mjx-trials 16384   # a GPU
@@ -90,7 +94,8 @@ def main(argv=None) -> int:
         cmd += ["--trials", str(n), "--horizon", str(args.horizon), "--out", str(out)]
         if case != "reproduce":
             cmd += ["--chunk", args.chunk, "--progress", "lines"]
-        env = dict(os.environ, PYTHONPATH=str(repo), JAXIDENT_CACHE_DIR=cache)
+        path = os.pathsep.join(p for p in (str(repo), os.environ.get("PYTHONPATH")) if p)
+        env = dict(os.environ, PYTHONPATH=path, JAXIDENT_CACHE_DIR=cache)
         print(f"{case}: {' '.join(cmd[2:])} ...", flush=True)
         r = run_case(cmd, env)
         disk = _du(out) if out.exists() else 0
@@ -105,6 +110,7 @@ def main(argv=None) -> int:
             "horizon_s": args.horizon,
             "chunk": chunk,
             **{k: r[k] for k in ("wall_s", "rc", "peak_rss_MB")},
+            "completed": r["rc"] in (0, 1) and (out / "summary.json").exists(),
             "trial_sim_s_per_s": n_sc * n * args.horizon / r["wall_s"],
             "disk_bytes_per_trial": disk / (n_sc * n),
             "from": "before" if repo != _REPO else "this checkout",
@@ -116,15 +122,15 @@ def main(argv=None) -> int:
             f"on disk, chunk {chunk}",
             flush=True,
         )
-        if r["rc"] not in (0, 1):
-            print(r["tail"], file=sys.stderr)
+        if not row["completed"]:
+            print(f"  {case} did not complete; its output ends:\n{r['tail']}", file=sys.stderr)
     dest = args.out / time.strftime("%Y-%m-%d")
     dest.mkdir(parents=True, exist_ok=True)
     path = dest / "study_speed.json"
     path.write_text(json.dumps({"env": environment(), "cache": "warm" if args.warm else "cold",
                                 "rows": rows}, indent=1))  # fmt: skip
     print(f"wrote {path}")
-    return 0 if all(r["rc"] in (0, 1) for r in rows) else 1
+    return 0 if all(r["completed"] for r in rows) else 1
 
 
 if __name__ == "__main__":
