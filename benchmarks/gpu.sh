@@ -6,7 +6,7 @@
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
-#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242
+#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second)
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
@@ -45,9 +45,9 @@ case $step in
       --max-force 20 --scenarios "${SCENARIOS:-rotational}" \
       --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
-    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
+    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "${SEED:-424242}" \
       --gains tuned --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
-      --out "$out/preset424242" 2>&1 | tee "$out/soakp.log" ;;
+      --out "$out/preset${SEED:-424242}" 2>&1 | tee "$out/soakp.log" ;;
   limits)
     for gains in paper tuned; do
       python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
