@@ -39,7 +39,7 @@ def test_convergence_time_is_the_start_of_the_last_stay_below():
     assert summary == {"converged": 2 / 3, "median_convergence_s": 3.0}
 
 
-@pytest.mark.slow  # six analytic compilations: about 40 s on the 2-core CPU
+@pytest.mark.slow  # nine analytic compilations: about 60 s on the 2-core CPU
 def test_the_command_writes_both_sensor_counts_with_its_settings(tmp_path):
     out = tmp_path / "sensors"
     argv = ["--trials", "2", "--horizon", "1", "--out", str(out)]
@@ -53,3 +53,14 @@ def test_the_command_writes_both_sensor_counts_with_its_settings(tmp_path):
         for row in rows.values():
             assert row["finite"] and row["pc_error"]["at_5s"] > 0
         assert "observability" in rows["2_sensors"]
+
+    # `--sensors 2` alone runs the same trials: its rows are the two-sensor rows above.
+    argv2 = ["--trials", "2", "--horizon", "1", "--sensors", "2", "--out", str(tmp_path / "two")]
+    assert sensors.main(argv2) == 0
+    only = json.loads((tmp_path / "two" / "sensors.json").read_text())
+    assert only["sensors"] == "2"
+    for name, rows in only["scenarios"].items():
+        assert set(rows) == {"2_sensors"}
+        full, alone = data["scenarios"][name]["2_sensors"], rows["2_sensors"]
+        for q in ("theta_t", "theta_k", "pc_error"):
+            assert alone.get(q) == full.get(q), (name, q)

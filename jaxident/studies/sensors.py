@@ -2,6 +2,7 @@
 
     python -m jaxident.studies.sensors --plant analytic --trials 200 --out results/sensors
     python -m jaxident.studies.sensors --gains tuned --out results/sensors_tuned
+    python -m jaxident.studies.sensors --plant mjx --sensors 2 --out results/sensors_mjx2
 
 Runs the three experiments with ``--sensors 1`` (the surface wrist, as in the
 paper) and ``2`` (both wrists) on the same trials, with the paper's gains or
@@ -11,7 +12,9 @@ a shipped preset (``--gains``; the same gains for both sensor counts), and write
 (the first time after which it stays below `CONVERGED`), and the smallest
 eigenvalue of the observability Gramian of eq. (12)'s stacked C along the
 run (`gramian_lambda_min`), which says when the second sensor adds a
-direction the first cannot see.
+direction the first cannot see. ``--sensors 2`` runs only the two-sensor rows
+(the Gramians need only those), e.g. to add them to a one-sensor run made
+elsewhere on the same trials.
 """
 
 from __future__ import annotations
@@ -108,6 +111,9 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--horizon", type=float, default=30.0)
     p.add_argument("--gains", default="paper", choices=PRESETS, help="a shipped gain preset")
+    p.add_argument(
+        "--sensors", default="1,2", choices=["1,2", "1", "2"], help="the sensor counts to run"
+    )
     p.add_argument("--out", type=Path, default=Path("results/sensors"))
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
@@ -124,10 +130,11 @@ def main(argv=None) -> int:
         "loop": loop,
         "observation": scenarios[0].observation,
         "limit_stop": scenarios[0].limit_stop,
+        "sensors": args.sensors,
         "scenarios": {},
     }
     t_all = time.perf_counter()
-    for n_sensors in (1, 2):
+    for n_sensors in (int(n) for n in args.sensors.split(",")):
         plant, ranges = make_plant(args.plant, None, n_sensors)
         runs = []
         for sc in scenarios:
