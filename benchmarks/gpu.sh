@@ -8,7 +8,7 @@
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second)
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
-#   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width
+#   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width; CASES=study3 or mjx: one case
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
 #   bash benchmarks/gpu.sh sensors   # one vs two sensors on the MJX plant with the preset, 200 trials
 #   bash benchmarks/gpu.sh coverage  # the calibration of Σ and the bounds on the MJX plant, 200 trials
@@ -55,7 +55,7 @@ case $step in
         --out "$out/$gains" 2>&1 | tee "$out/limits-$gains.log"
     done ;;
   speed)
-    python3 -m benchmarks.study_speed --trials 65536 --mjx-trials 16384 --cases study3,mjx \
+    python3 -m benchmarks.study_speed --trials 65536 --mjx-trials 16384 --cases "${CASES:-study3,mjx}" \
       --out "$out" 2>&1 | tee "$out/speed.log" ;;
   heldout)
     python3 -m jaxident.studies.preset heldout --plants mjx --initial-errors 0.15 \

@@ -255,13 +255,28 @@ class Segmented:
             _COMPILED[key] = jax.jit(jax.vmap(one, in_axes=in_axes))
         return _COMPILED[key]
 
+    def lengths(self) -> list[int]:
+        """The periods of each call, in order (the last one shorter if they do not divide)."""
+        return [min(self.segment, self.n_rec - s) for s in range(0, self.n_rec, self.segment)]
+
     def segments(self, gains: Gains, trials: TrialParams, data: ScenarioData | None = None):
-        """Yield ``(first period, periods, out, finite)`` per segment, out on the device."""
+        """Yield ``(first period, periods, out, finite)`` per segment, out on the device.
+
+        Each segment is dispatched before the previous one is yielded, so the
+        device computes segment i + 1 while the caller copies and reduces
+        segment i (one more segment's outputs alive on the device).
+        """
         carry = self.init_fn()(trials)
-        for start in range(0, self.n_rec, self.segment):
-            k = min(self.segment, self.n_rec - start)
+        pending = None
+        start = 0
+        for k in self.lengths():
             carry, out, finite = self.advance_fn(k)(gains, carry, data)
-            yield start, k, out, finite
+            if pending is not None:
+                yield pending
+            pending = (start, k, out, finite)
+            start += k
+        if pending is not None:
+            yield pending
 
     def run(self, gains, trials, data=None, progress=None, keep=None):
         """The whole horizon: (outputs concatenated over time, as NumPy; finite flags).
@@ -288,14 +303,53 @@ class Segmented:
         persistent compilation cache on, the later call at that batch loads
         this compilation instead of compiling again.
         """
+        m = self.compile(gains, trial, batch, self.segment, data).memory_analysis()
+        if m is None:
+            raise ValueError("this backend gives no memory analysis: pass --chunk N")
+        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+
+    def compile(self, gains: Gains, trial: TrialParams, batch: int, periods: int, data=None):
+        """The segment call of ``periods`` periods compiled for ``batch`` copies of the
+        shapes of ``trial`` (a batch of one; nothing runs), as the ``Compiled`` object.
+
+        With the persistent compilation cache on, a later call of that shape
+        loads this compilation instead of compiling again (`precompile`).
+        """
         grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
         trials = jax.tree_util.tree_map(grow, jax.device_get(trial))
         dd = None if data is None else jax.tree_util.tree_map(grow, jax.device_get(data))
         carry = jax.eval_shape(self.init_fn(), trials)
-        m = self.advance_fn(self.segment).lower(gains, carry, dd).compile().memory_analysis()
-        if m is None:
-            raise ValueError("this backend gives no memory analysis: pass --chunk N")
-        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+        return self.advance_fn(periods).lower(gains, carry, dd).compile()
+
+    def precompile(self, gains: Gains, trial: TrialParams, batch: int, data=None) -> list:
+        """Jobs compiling the reset, then each segment length in increasing order, at
+        ``batch`` (`compile`): no-argument callables to run in threads
+        (`compile_in_parallel`), each returning its ``Compiled``."""
+        grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
+        trials = jax.tree_util.tree_map(grow, jax.device_get(trial))
+        jobs = [lambda: self.init_fn().lower(trials).compile()]
+        for k in sorted(set(self.lengths())):
+            jobs.append(lambda k=k: self.compile(gains, trial, batch, k, data))
+        return jobs
+
+
+def compile_in_parallel(jobs: Sequence[Callable], workers: int | None = None) -> tuple[list, float]:
+    """Run compilation jobs (`Segmented.precompile`) in threads.
+
+    Returns:
+      (each job's result, in order; the wall time [s]).
+
+    XLA compiles with the GIL released, so the jobs overlap where the host
+    has cores to spare (a GPU host compiling several scenarios' calls); on
+    a small CPU they take about as long as one after another. A job's
+    error is raised here.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=workers or len(jobs) or 1) as pool:
+        results = [f.result() for f in [pool.submit(job) for job in jobs]]
+    return results, time.perf_counter() - t0
 
 
 def run_chunked(

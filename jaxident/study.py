@@ -319,6 +319,29 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None):
     return compute, seg
 
 
+def precompile(plant, gains, scenarios, settings: dict, ranges) -> None:
+    """Compile the segment calls of all ``scenarios`` at the chunk's batch at once.
+
+    The scenario is static in a segment call, so each compiles its own
+    program (13–15 s each for the analytic plant on an H100, 1–2 min for
+    MJX); compiled in parallel threads (`runner.compile_in_parallel`) into
+    the persistent compilation cache, the run then loads them. Skipped
+    without that cache (the run would compile again) or with several
+    devices (the sharded calls are other programs).
+    """
+    if not jax.config.jax_compilation_cache_dir or len(jax.devices()) > 1:
+        return
+    horizon = horizon_of(settings)
+    one = sampler(plant, ranges, settings, scenarios[0])(0, 1)
+    jobs = []
+    for i, sc in enumerate(scenarios):
+        seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
+        mine = seg.precompile(gains, one, settings["chunk"])
+        jobs += mine if i == 0 else mine[1:]  # the reset is the same program for all
+    _, wall = runner.compile_in_parallel(jobs)
+    print(f"compiled {len(jobs)} calls for {len(scenarios)} scenarios in {wall:.1f} s", flush=True)
+
+
 def _chunk_dir(out: Path, name: str) -> Path:
     return out / "chunks" / name
 
@@ -362,12 +385,15 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
         _write_json(out / SETTINGS, settings)
 
     n, chunk = settings["trials"], settings["chunk"]
-    done = 0
+    done_of = {}
     for sc in scenarios:
         idx = _chunk_dir(out, sc.name) / "index.json"
-        if idx.exists():
-            starts = json.loads(idx.read_text())["chunks"]
-            done += sum(min(chunk, n - int(s)) for s in starts)
+        starts = json.loads(idx.read_text())["chunks"] if idx.exists() else []
+        done_of[sc.name] = sum(min(chunk, n - int(s)) for s in starts)
+    done = sum(done_of.values())
+    todo = [sc for sc in scenarios if done_of[sc.name] < n]
+    if len(todo) > 1:
+        precompile(plant, gains, todo, settings, ranges)
     n_rec, per = horizon.layout(plant.dt)
     progress = None
     if progress_factory is not None:

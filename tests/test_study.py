@@ -48,6 +48,33 @@ def test_segmented_rollout_equals_one_scan_bit_for_bit():
     np.testing.assert_array_equal(f1, f2)
 
 
+@pytest.mark.slow  # three cold compilations
+def test_precompiled_calls_are_the_programs_the_run_calls():
+    """`Segmented.precompile` compiles the reset and each segment length; run on the
+    same trials those executables give the bits of the segmented run's own calls
+    (so the persistent cache they fill serves the run, `study.precompile`)."""
+    sc, h, g = ji.get_scenario("rotational"), ji.Horizon(0.5), ji.paper_gains()
+    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
+    assert seg.lengths() == [20, 20, 10]
+    trials = ji.sample_trials(0, 4)
+    (init, *calls), _ = runner.compile_in_parallel(seg.precompile(g, ji.sample_trials(0, 1), 4))
+    call = dict(zip(sorted(set(seg.lengths())), calls, strict=True))  # one per length
+    carry = init(trials)
+    outs = []
+    for k in seg.lengths():
+        carry, out, finite = call[k](g, carry, None)
+        outs.append((out, finite))
+    for (_, _, out, finite), (out_c, finite_c) in zip(seg.segments(g, trials), outs, strict=True):
+        for f in out:
+            np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
+        np.testing.assert_array_equal(finite, finite_c)
+
+
+def test_a_failed_compilation_job_is_raised():
+    with pytest.raises(ZeroDivisionError):
+        runner.compile_in_parallel([lambda: 1, lambda: 1 / 0])
+
+
 def _reference(trace, angles, at):
     """The reductions written directly from their definitions, over the whole trace."""
     n, m = trace["theta_t"].shape
