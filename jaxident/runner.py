@@ -194,6 +194,12 @@ def run_scenarios(
     return out, wall
 
 
+def _batch_of(tree, batch: int):
+    """Shapes of ``batch`` copies of a batch of one (``jax.ShapeDtypeStruct`` leaves)."""
+    grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
+    return jax.tree_util.tree_map(grow, jax.device_get(tree))
+
+
 class Segmented:
     """A batched rollout run as a sequence of calls of ``segment`` recording periods.
 
@@ -299,14 +305,18 @@ class Segmented:
 
         Lowers and compiles the segment call for ``batch`` copies of the
         shapes of ``trial`` (a batch of one; nothing runs) and adds the
-        arguments, outputs and temporaries of ``memory_analysis()``. With the
+        arguments, twice the outputs and the temporaries of
+        ``memory_analysis()`` (`segments` keeps one segment's outputs while
+        the next runs). With the
         persistent compilation cache on, the later call at that batch loads
         this compilation instead of compiling again.
         """
         m = self.compile(gains, trial, batch, self.segment, data).memory_analysis()
         if m is None:
             raise ValueError("this backend gives no memory analysis: pass --chunk N")
-        return int(m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes)
+        # Outputs twice: the previous segment's are still alive while the next
+        # one runs (`segments`); counting its carry again errs large.
+        return int(m.argument_size_in_bytes + 2 * m.output_size_in_bytes + m.temp_size_in_bytes)
 
     def compile(self, gains: Gains, trial: TrialParams, batch: int, periods: int, data=None):
         """The segment call of ``periods`` periods compiled for ``batch`` copies of the
@@ -315,9 +325,8 @@ class Segmented:
         With the persistent compilation cache on, a later call of that shape
         loads this compilation instead of compiling again (`precompile`).
         """
-        grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
-        trials = jax.tree_util.tree_map(grow, jax.device_get(trial))
-        dd = None if data is None else jax.tree_util.tree_map(grow, jax.device_get(data))
+        trials = _batch_of(trial, batch)
+        dd = None if data is None else _batch_of(data, batch)
         carry = jax.eval_shape(self.init_fn(), trials)
         return self.advance_fn(periods).lower(gains, carry, dd).compile()
 
@@ -325,8 +334,7 @@ class Segmented:
         """Jobs compiling the reset, then each segment length in increasing order, at
         ``batch`` (`compile`): no-argument callables to run in threads
         (`compile_in_parallel`), each returning its ``Compiled``."""
-        grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
-        trials = jax.tree_util.tree_map(grow, jax.device_get(trial))
+        trials = _batch_of(trial, batch)
         jobs = [lambda: self.init_fn().lower(trials).compile()]
         for k in sorted(set(self.lengths())):
             jobs.append(lambda k=k: self.compile(gains, trial, batch, k, data))
