@@ -2,8 +2,11 @@
 
 The robot (``tests/robots/six_dof_pair.xml``): two 6-joint arms on separate
 pedestals, with its own servos; its nominal grasp is found by the scene
-builder (no hand-written poses). 40 trials per scenario, 25 s (the bars' time), paper gains,
-seed 0. Bars (mean at 25 s, as tests/test_accuracy.py on the analytic plant):
+builder (no hand-written poses). 40 trials per scenario, 25 s (the bars' time),
+paper gains, seed 0, each scenario as the commands run it on a robot
+(`plant_scenario`: the default loop, the hinge's observation model, the
+joint-limit slow-down). Bars (mean at 25 s, as tests/test_accuracy.py on the
+analytic plant):
 
 | scenario              | bar          |
 |-----------------------|--------------|
@@ -26,9 +29,9 @@ import time
 import pytest
 
 from jaxident import report, runner, validation
+from jaxident.plants.factory import plant_scenario
 from jaxident.plants.mjx import MJXPlant
 from jaxident.rollout import Horizon
-from jaxident.scenarios import get_scenario
 from jaxident.trials import reachable_trials, sample_trials
 from jaxident.types import paper_gains
 
@@ -44,9 +47,9 @@ _N_TRIALS = 40
 _HORIZON_S = 25.01
 _SEED = 0
 # Bars this robot is known to miss with the default loop (the paper's gains;
-# measured 2026-12-15: rotational θ_k 0.052, carried by three trials with
+# measured 2026-12-22: rotational θ_k 0.0516, carried by a few trials with
 # 40–45 N peak forces: the unregulated force turns p̂_c's error into a torque
-# error, benchmarks/README.md; `--loop robust` gives 0.0073): the test fails if
+# error, benchmarks/README.md; `--loop robust` gives 0.0074): the test fails if
 # another bar is missed, or if a known miss starts to pass.
 KNOWN_MISSES = {"rotational"}
 _BARS = {
@@ -66,7 +69,7 @@ def study(plant: MJXPlant, names, n_trials: int, horizon_s: float, seed: int):
     ranges = plant.trial_ranges()
     runs, rejected = [], {}
     for name in names:
-        sc = get_scenario(name)
+        sc = plant_scenario("mjx", name)
 
         def sample(start, count, sc=sc):
             return sample_trials(seed, count, ranges, 0.15, sc.translate, sc.rotate, start=start)
@@ -116,4 +119,4 @@ def test_second_robot_meets_the_paper_bars():
     assert not failures, failures
     missed = [n for n in names if n in KNOWN_MISSES]
     if missed:
-        pytest.xfail(f"bars still missed (issue open, docs/STUDIES.md): {missed}")
+        pytest.xfail(f"bars known to be missed, and why: benchmarks/README.md: {missed}")
