@@ -31,9 +31,10 @@ def test_the_draws_differ_only_in_the_friction_along_t():
         np.testing.assert_array_equal(a, b)
 
 
-def test_a_negative_friction_is_refused():
-    with pytest.raises(SystemExit, match="--friction"):
-        friction.main(["--friction", "0,-1"])
+@pytest.mark.parametrize("bad", ["0,-1", "0,three", "nan"])
+def test_a_bad_friction_is_refused(bad):
+    with pytest.raises(SystemExit, match="--friction: need comma-separated finite values"):
+        friction.main(["--friction", bad])
 
 
 @pytest.mark.slow  # two analytic compilations: about 30 s on the 2-core CPU
@@ -42,6 +43,7 @@ def test_the_command_reports_each_friction_for_both_gain_sets(tmp_path):
     assert friction.main(argv) == 0
     data = json.loads((tmp_path / "friction.json").read_text())
     assert data["frictions"] == [0.0, 3.0, 6.0] and data["times_s"] == [5.0]
+    assert (data["observation"], data["limit_stop"]) == ("paper", None)  # the analytic defaults
     assert set(data["gains"]) == set(friction.GAINS)
     for entry in data["gains"].values():
         rows = [entry["rows"][k] for k in ("0", "3", "6")]

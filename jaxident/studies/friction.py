@@ -62,9 +62,14 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=float, default=HELDOUT["horizon_s"])
     p.add_argument("--out", type=Path, default=Path("results/friction"))
     args = p.parse_args(argv)
-    frictions = [float(f) for f in args.friction.split(",")]
+    try:
+        frictions = [float(f) for f in args.friction.split(",")]
+    except ValueError:
+        frictions = [np.nan]
     if any(not np.isfinite(f) or f < 0 for f in frictions):
-        raise SystemExit(f"--friction: need finite values >= 0 [N], got {args.friction!r}")
+        raise SystemExit(
+            f"--friction: need comma-separated finite values >= 0 [N], got {args.friction!r}"
+        )
     times = [s for s in TIMES_S if s <= args.horizon]
     args.out.mkdir(parents=True, exist_ok=True)
     plant, ranges = make_plant(args.plant, physics=HELDOUT["physics"])
@@ -78,6 +83,7 @@ def main(argv=None) -> int:
         "physics": HELDOUT["physics"],
         "initial_error": HELDOUT["initial_errors"][0],
         "observation": base.observation,
+        "limit_stop": base.limit_stop,
         "frictions": frictions,
         "times_s": times,
         "gains": {},
