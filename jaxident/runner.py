@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import jax
@@ -352,8 +353,6 @@ def compile_in_parallel(jobs: Sequence[Callable], workers: int | None = None) ->
     a small CPU they take about as long as one after another. A job's
     error is raised here.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=workers or len(jobs) or 1) as pool:
         results = [f.result() for f in [pool.submit(job) for job in jobs]]
