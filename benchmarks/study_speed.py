@@ -99,9 +99,12 @@ def main(argv=None) -> int:
         print(f"{case}: {' '.join(cmd[2:])} ...", flush=True)
         r = run_case(cmd, env)
         disk = _du(out) if out.exists() else 0
-        chunk = None
+        chunk, phases = None, {}
         if (out / "settings.json").exists():
             chunk = json.loads((out / "settings.json").read_text())["chunk"]
+        if (out / "timing.json").exists():  # the study's own split of its wall time
+            last = json.loads((out / "timing.json").read_text())["runs"][-1]
+            phases = {"startup": round(r["wall_s"] - last["wall_s"], 3), **last.get("phases_s", {})}
         row = {
             "case": case,
             "plant": plant,
@@ -114,6 +117,7 @@ def main(argv=None) -> int:
             "trial_sim_s_per_s": n_sc * n * args.horizon / r["wall_s"],
             "disk_bytes_per_trial": disk / (n_sc * n),
             "from": "before" if repo != _REPO else "this checkout",
+            "phases_s": phases,
         }
         rows.append(row)
         print(
@@ -122,6 +126,8 @@ def main(argv=None) -> int:
             f"on disk, chunk {chunk}",
             flush=True,
         )
+        if phases:
+            print("  " + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()), flush=True)
         if not row["completed"]:
             print(f"  {case} did not complete; its output ends:\n{r['tail']}", file=sys.stderr)
     dest = args.out / time.strftime("%Y-%m-%d")

@@ -312,12 +312,7 @@ class Segmented:
         persistent compilation cache on, the later call at that batch loads
         this compilation instead of compiling again.
         """
-        m = self.compile(gains, trial, batch, self.segment, data).memory_analysis()
-        if m is None:
-            raise ValueError("this backend gives no memory analysis: pass --chunk N")
-        # Outputs twice: the previous segment's are still alive while the next
-        # one runs (`segments`); counting its carry again errs large.
-        return int(m.argument_size_in_bytes + 2 * m.output_size_in_bytes + m.temp_size_in_bytes)
+        return planned_bytes(self.compile(gains, trial, batch, self.segment, data))
 
     def compile(self, gains: Gains, trial: TrialParams, batch: int, periods: int, data=None):
         """The segment call of ``periods`` periods compiled for ``batch`` copies of the
@@ -340,6 +335,17 @@ class Segmented:
         for k in sorted(set(self.lengths())):
             jobs.append(lambda k=k: self.compile(gains, trial, batch, k, data))
         return jobs
+
+
+def planned_bytes(compiled) -> int:
+    """Device memory a compiled segment call plans for (`Segmented.memory_bytes`):
+    arguments, twice the outputs, temporaries, from XLA's memory analysis."""
+    m = compiled.memory_analysis()
+    if m is None:
+        raise ValueError("this backend gives no memory analysis: pass --chunk N")
+    # Outputs twice: the previous segment's are still alive while the next
+    # one runs (`segments`); counting its carry again errs large.
+    return int(m.argument_size_in_bytes + 2 * m.output_size_in_bytes + m.temp_size_in_bytes)
 
 
 def compile_in_parallel(jobs: Sequence[Callable], workers: int | None = None) -> tuple[list, float]:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from typing import Any
 
@@ -214,30 +215,41 @@ def _host_available() -> int:
     return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
 
 
+def chunk_candidate(plant_name: str, n_trials: int) -> tuple[int, int]:
+    """(the chunk `auto_chunk` tries first, the cap): the smaller of the cap
+    (`CHUNK_CAPS`) and the study's trials rounded up to the devices."""
+    n_dev = len(jax.devices())
+    cap = CHUNK_CAPS.get((plant_name, _backend()), DEFAULT_CAP)
+    return min(cap, -(-n_trials // n_dev) * n_dev), cap
+
+
 def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_trials: int,
-               n_store: int):  # fmt: skip
+               n_store: int, compiled=None):  # fmt: skip
     """The largest chunk that fits in ``MEMORY_SAFETY`` of the free memory, up to the cap.
 
-    The candidate is the smaller of the cap (`CHUNK_CAPS`) and the study's
-    trials (rounded up to the devices): XLA's memory analysis of the
-    segment call compiled at that batch (`runner.Segmented.memory_bytes`)
-    gives the bytes per trial, fixed costs included (so it errs large), and
-    the chunk shrinks to what fits.
+    XLA's memory analysis of the segment call compiled at the candidate
+    batch (`chunk_candidate`; `runner.planned_bytes`) gives the bytes per
+    trial, fixed costs included (so it errs large), and the chunk shrinks to
+    what fits.
 
     Args:
       seg: the segmented rollout the study runs.
       trial: one trial (a batch of one), for the shapes.
       n_trials: the study's trials per scenario.
       n_store: numbers kept on the host per trial (series and reductions).
+      compiled: that segment call already compiled at the candidate batch
+        (`precompile`), or None to compile it here.
 
     Returns:
       (chunk, details for the log).
     """
     backend = _backend()
     n_dev = len(jax.devices())
-    cap = CHUNK_CAPS.get((plant_name, backend), DEFAULT_CAP)
-    want = min(cap, -(-n_trials // n_dev) * n_dev)
-    device_bpt = seg.memory_bytes(gains, trial, want) / want
+    want, cap = chunk_candidate(plant_name, n_trials)
+    if compiled is None:
+        device_bpt = seg.memory_bytes(gains, trial, want) / want
+    else:
+        device_bpt = runner.planned_bytes(compiled) / want
     host_bpt = 4 * (len(stats.FIELDS) * seg.segment + n_store)
     host = _host_available()
     if backend == "cpu":
@@ -289,8 +301,15 @@ def _reachable(plant: Any, trials) -> np.ndarray:
     return np.asarray(plant.reachable(trials), bool)
 
 
-def chunk_compute(plant, gains, scenario, settings: dict, progress=None):
-    """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk."""
+def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=None):
+    """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk.
+
+    ``clock``, a dict, accumulates ``device_wait_s`` (time blocked on a
+    segment's outputs) and ``host_reduce_s`` (time reducing them).
+    """
+    clock = {} if clock is None else clock
+    for key in ("device_wait_s", "host_reduce_s"):
+        clock.setdefault(key, 0.0)
     horizon = horizon_of(settings)
     seg = runner.Segmented(plant, horizon, settings["segment"], scenario, reduce=_reduce)
     chunk = settings["chunk"]
@@ -308,8 +327,12 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None):
             n, seg.n_rec, settings["record_hz"], at, angles, settings["store_every"]
         )
         for start, k, out, finite in seg.segments(gains, block):
+            t0 = time.perf_counter()
             out, finite = jax.device_get((out, finite))
+            t1 = time.perf_counter()
             red.add(start, {f: v[:n] for f, v in out.items()}, finite[:n])
+            clock["device_wait_s"] += t1 - t0
+            clock["host_reduce_s"] += time.perf_counter() - t1
             if progress is not None:
                 progress.advance(n, k)
         res = red.result()
@@ -319,34 +342,45 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None):
     return compute, seg
 
 
-def precompile(plant, gains, scenarios, settings: dict, ranges) -> None:
-    """Compile the segment calls of all ``scenarios`` at the chunk's batch at once.
+def can_precompile() -> bool:
+    """Whether `precompile` serves the run: the persistent compilation cache is on
+    and there is one device (the sharded calls of several are other programs)."""
+    return bool(jax.config.jax_compilation_cache_dir) and len(jax.devices()) == 1
+
+
+def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int) -> dict:
+    """Compile the reset and the segment calls of all ``scenarios`` at ``chunk`` at once.
 
     The scenario is static in a segment call, so each compiles its own
-    program (13–15 s each for the analytic plant on an H100, 1–2 min for
-    MJX); compiled in parallel threads (`runner.compile_in_parallel`) into
-    the persistent compilation cache, the run then loads them. Skipped
-    without that cache (the run would compile again) or with several
-    devices (the sharded calls are other programs).
+    programs, one per segment length (13–15 s each for the analytic plant on
+    an H100, 1–2 min for MJX). Compiled in parallel threads
+    (`runner.compile_in_parallel`) into the persistent compilation cache,
+    the run then loads them; call only where `can_precompile`.
+
+    Returns:
+      ``{(scenario name, periods): Compiled}`` of the segment calls.
     """
-    if not jax.config.jax_compilation_cache_dir or len(jax.devices()) > 1:
-        return
     horizon = horizon_of(settings)
     one = sampler(plant, ranges, settings, scenarios[0])(0, 1)
-    jobs = []
+    jobs, keys = [], []
     for i, sc in enumerate(scenarios):
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
-        mine = seg.precompile(gains, one, settings["chunk"])
-        jobs += mine if i == 0 else mine[1:]  # the reset is the same program for all
-    _, wall = runner.compile_in_parallel(jobs)
-    print(f"compiled {len(jobs)} calls for {len(scenarios)} scenarios in {wall:.1f} s", flush=True)
+        reset, *calls = seg.precompile(gains, one, chunk)
+        if i == 0:  # the reset is the same program for all
+            jobs.append(reset)
+            keys.append(None)
+        jobs += calls
+        keys += [(sc.name, k) for k in sorted(set(seg.lengths()))]
+    done, wall = runner.compile_in_parallel(jobs)
+    print(f"compiled {len(jobs)} calls for {len(scenarios)} scenario(s) in {wall:.1f} s")
+    return {k: c for k, c in zip(keys, done, strict=True) if k is not None}
 
 
 def _chunk_dir(out: Path, name: str) -> Path:
     return out / "chunks" / name
 
 
-def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
+def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) -> dict:
     """Run (or resume) a study into ``out`` and write its summary.
 
     Args:
@@ -356,22 +390,36 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
       plant, ranges: the plant and its trial ranges (`jaxident.cli.make_plant`).
       progress_factory: ``f(total_trials, n_periods, steps_per_period, done)``
         returning a `jaxident.progress.Progress`, or None for none.
+      phases: a dict that receives the wall time of each phase [s]:
+        ``compile`` (`precompile`, and choosing the chunk), ``run_<scenario>`` (each
+        scenario's chunks, their compilation if not precompiled included),
+        ``device_wait`` and ``host_reduce`` (within the runs), ``summary``.
 
     Returns:
       The summary (also written to ``out/summary.json``).
     """
     out = Path(out)
+    phases = {} if phases is None else phases
+    tick = time.perf_counter()
     settings = prepare(out, settings)
     gains = gains_of(settings)
     validation.check_gains(gains)
     horizon = horizon_of(settings)
     scenarios = [scenario_of(settings, n) for n in settings["scenarios"]]
-    if settings["chunk"] is None:
+    precompiled_at = None  # the chunk `precompile` compiled for
+    if settings["chunk"] is None:  # a new study: every scenario to run
         sc = scenarios[0]
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
         one = sampler(plant, ranges, settings, sc)(0, 1)
         n_store = len(stats.SERIES) * (settings["samples"] // settings["store_every"] + 1) + 48
-        chunk, info = auto_chunk(settings["plant"], seg, gains, one, settings["trials"], n_store)
+        call = None
+        if can_precompile():  # all calls at the candidate at once; one gives the analysis
+            precompiled_at, _ = chunk_candidate(settings["plant"], settings["trials"])
+            calls = precompile(plant, gains, scenarios, settings, ranges, precompiled_at)
+            call = calls[(sc.name, seg.segment)]
+        chunk, info = auto_chunk(
+            settings["plant"], seg, gains, one, settings["trials"], n_store, compiled=call
+        )
         settings = {**settings, "chunk": chunk}
         print(
             f"--chunk auto: {chunk} trials ({info['bytes_per_trial']:.3g} B a trial, "
@@ -392,15 +440,17 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
         done_of[sc.name] = sum(min(chunk, n - int(s)) for s in starts)
     done = sum(done_of.values())
     todo = [sc for sc in scenarios if done_of[sc.name] < n]
-    if len(todo) > 1:
-        precompile(plant, gains, todo, settings, ranges)
+    if todo and can_precompile() and precompiled_at != chunk:
+        precompile(plant, gains, todo, settings, ranges, chunk)
+    tick = _phase(phases, "compile", tick)
     n_rec, per = horizon.layout(plant.dt)
     progress = None
     if progress_factory is not None:
         progress = progress_factory(n * len(scenarios), n_rec, per, done)
+    clock = {}
     try:
         for sc in scenarios:
-            compute, _ = chunk_compute(plant, gains, sc, settings, progress)
+            compute, _ = chunk_compute(plant, gains, sc, settings, progress, clock)
             label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
             runner.run_chunked(
                 plant,
@@ -415,17 +465,35 @@ def run(out, settings: dict, plant, ranges, progress_factory=None) -> dict:
                 compute=compute,
                 settings={"segment": settings["segment"], "seed": settings["seed"]},
             )
+            tick = _phase(phases, f"run_{sc.name}", tick)
     finally:
         if progress is not None:
             progress.close()
-    return summarize(out)
+    phases.update({k.removesuffix("_s"): round(v, 3) for k, v in clock.items()})
+    summary = summarize(out)
+    _phase(phases, "summary", tick)
+    return summary
 
 
-def record_timing(out, wall_s: float) -> None:
-    """Append this invocation's wall time to ``out/timing.json`` (kept out of the summary)."""
+def _phase(phases: dict, name: str, since: float) -> float:
+    """Record the seconds since ``since`` as phase ``name``; returns now."""
+    now = time.perf_counter()
+    phases[name] = round(now - since, 3)
+    return now
+
+
+def format_phases(phases: dict) -> str:
+    """One line: each phase's seconds."""
+    return ", ".join(f"{k} {v:.1f} s" for k, v in phases.items())
+
+
+def record_timing(out, wall_s: float, phases: dict | None = None) -> None:
+    """Append this invocation's wall time (and its `run` phases) to ``out/timing.json``
+    (kept out of the summary: timings differ between runs that agree bit for bit)."""
     path = Path(out) / "timing.json"
     runs = json.loads(path.read_text())["runs"] if path.exists() else []
-    _write_json(path, {"runs": [*runs, {"wall_s": float(wall_s)}]})
+    row = {"wall_s": float(wall_s), **({"phases_s": phases} if phases else {})}
+    _write_json(path, {"runs": [*runs, row]})
 
 
 def load_results(out, name: str, series: bool = False, keys=None) -> dict[str, np.ndarray]:

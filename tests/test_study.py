@@ -272,6 +272,11 @@ def test_auto_chunk_from_memory_analysis_is_capped():
     chunk, info = study.auto_chunk("analytic", seg, ji.paper_gains(), one, 6, 100)
     assert chunk == 6 and info["cap"] == 1024  # no more than the study's trials
     assert info["fit"] > 1e4  # a 2-core CPU with a few GB free: memory is not what binds
+    assert study.chunk_candidate("analytic", 6) == (6, 1024)
+    # The call `precompile` compiled at the candidate gives the same analysis.
+    call = seg.compile(ji.paper_gains(), one, 6, seg.segment)
+    again, info2 = study.auto_chunk("analytic", seg, ji.paper_gains(), one, 6, 100, call)
+    assert again == chunk and info2["bytes_per_trial"] == info["bytes_per_trial"]
 
 
 def _study_cmd(out):
@@ -309,6 +314,20 @@ def test_killed_study_resumes_to_the_same_summary_bit_for_bit(tmp_path):
     again = subprocess.run(_study_cmd(cut), env=_env(), capture_output=True, text=True)
     assert again.returncode == 0, again.stderr[-3000:]
     assert (cut / "summary.json").read_bytes() == (full / "summary.json").read_bytes()
+    # Each finished invocation records its wall time split into phases; the
+    # killed one recorded nothing.
+    for d in (full, cut):
+        (row,) = json.loads((d / "timing.json").read_text())["runs"]
+        ph = row["phases_s"]
+        assert set(ph) == {"compile", "run_rotational", "run_translational", "device_wait",
+                           "host_reduce", "summary"}  # fmt: skip
+        assert min(ph.values()) >= 0.0
+        top = ph["compile"] + ph["run_rotational"] + ph["run_translational"] + ph["summary"]
+        assert top <= row["wall_s"] + 1e-3  # the phases lie within the invocation
+        assert (
+            ph["device_wait"] + ph["host_reduce"]
+            <= ph["run_rotational"] + ph["run_translational"] + 1e-3
+        )
     # Not a tty: one line per chunk, and the resumed run starts from what was kept.
     lines = [x for x in again.stderr.splitlines() if x.startswith("study ")]
     assert lines and lines[-1].startswith("study translational: 12/12 trials")

@@ -155,10 +155,12 @@ def run_study(args) -> int:
         limit_stop=options.resolve_limit_stop(args.limit_stop, args.plant, loop),
     )
     t0 = time.perf_counter()
-    summary = study.run(out, settings, plant, ranges, progress_factory(args.progress))
+    phases = {}
+    summary = study.run(out, settings, plant, ranges, progress_factory(args.progress), phases)
     wall = time.perf_counter() - t0
-    study.record_timing(out, wall)
-    print(f"done in {wall:.1f} s; wrote {out}/summary.json, summary.md, cdf.png")
+    study.record_timing(out, wall, phases)
+    print(f"done in {wall:.1f} s ({study.format_phases(phases)})")
+    print(f"wrote {out}/summary.json, summary.md, cdf.png")
     bad = {
         n: s["nonfinite_trials"] for n, s in summary["scenarios"].items() if s["nonfinite_trials"]
     }
