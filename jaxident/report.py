@@ -247,9 +247,23 @@ def tail_table(scenarios: dict, at_s: float = REPORT_TIME_S) -> list[str]:
 BAND_ABOVE = 100
 
 
+# Above this many points a CDF is drawn through this many of its ranks (the
+# first and last kept): the same curve at the figure's resolution.
+CDF_POINTS = 2048
+
+
+def percentiles(y: np.ndarray, qs) -> np.ndarray:
+    """``np.nanpercentile(y, qs, axis=0)``, by one partition of the whole array when
+    ``y`` holds no NaN (the same values; nanpercentile goes column by column)."""
+    y = np.asarray(y)
+    if np.isnan(y).any():
+        return np.nanpercentile(y, qs, axis=0)
+    return np.percentile(y, qs, axis=0)
+
+
 def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
     """The 5–95 % band, the median and the mean of ``y`` (trials × samples) over ``t``."""
-    lo, med, hi = np.nanpercentile(y, [5, 50, 95], axis=0)
+    lo, med, hi = percentiles(y, [5, 50, 95])
     ax.fill_between(t, lo, hi, color="0.8", lw=0, label="5–95 %")
     ax.plot(t, med, color="k", lw=1.2, label="median")
     ax.plot(t, np.nanmean(y, 0), color="C3", lw=0.8, ls="--", label="mean")
@@ -258,7 +272,7 @@ def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
 def plot_bound(ax, t: np.ndarray, bound: np.ndarray) -> None:
     """The controller's 95 % bound on an error (§2.9) over the trials: its 5–95 %
     spread as a blue band, its median dotted; an error below it is inside its region."""
-    lo, mid, hi = np.nanpercentile(bound, (5, 50, 95), axis=0)
+    lo, mid, hi = percentiles(bound, (5, 50, 95))
     ax.fill_between(t, lo, hi, color="C0", alpha=0.12, lw=0)
     ax.plot(t, mid, color="C0", lw=1.0, ls=":", label="95 % bound (median, 5–95 %)")
 
@@ -279,6 +293,9 @@ def plot_cdf(path: Path, finals: dict[str, dict[str, np.ndarray]], at_s: float) 
             if q in f and np.size(f[q]):
                 x = np.sort(np.asarray(f[q]))
                 y = np.arange(1, x.size + 1) / x.size
+                if x.size > CDF_POINTS:
+                    keep = np.unique(np.linspace(0, x.size - 1, CDF_POINTS).round().astype(int))
+                    x, y = x[keep], y[keep]
                 ax.step(x, y, where="post", label=name, color=f"C{i}")
         ax.set_xscale("log")
         ax.xaxis.set_minor_formatter(NullFormatter())

@@ -231,6 +231,9 @@ class Segmented:
         self.plant, self.horizon, self.scenario, self.reduce = plant, horizon, scenario, reduce
         self.n_rec, self.per = horizon.layout(plant.dt)
         self.segment = min(int(segment), self.n_rec)
+        # Executables compiled ahead (`precompile`), by "init" or periods; the
+        # calls without one go through `init_fn` / `advance_fn`.
+        self.executables: dict = {}
 
     def init_fn(self) -> Callable:
         """``jit(vmap(initial_carry))`` over trials."""
@@ -273,11 +276,12 @@ class Segmented:
         device computes segment i + 1 while the caller copies and reduces
         segment i (one more segment's outputs alive on the device).
         """
-        carry = self.init_fn()(trials)
+        ex = self.executables
+        carry = ex.get("init", self.init_fn())(trials)
         pending = None
         start = 0
         for k in self.lengths():
-            carry, out, finite = self.advance_fn(k)(gains, carry, data)
+            carry, out, finite = (ex[k] if k in ex else self.advance_fn(k))(gains, carry, data)
             if pending is not None:
                 yield pending
             pending = (start, k, out, finite)
@@ -329,7 +333,9 @@ class Segmented:
     def precompile(self, gains: Gains, trial: TrialParams, batch: int, data=None) -> list:
         """Jobs compiling the reset, then each segment length in increasing order, at
         ``batch`` (`compile`): no-argument callables to run in threads
-        (`compile_in_parallel`), each returning its ``Compiled``."""
+        (`compile_in_parallel`), each returning its ``Compiled`` (which
+        `executables` takes, by "init" and periods, for `segments` to call
+        without tracing again)."""
         trials = _batch_of(trial, batch)
         jobs = [lambda: self.init_fn().lower(trials).compile()]
         for k in sorted(set(self.lengths())):

@@ -304,11 +304,12 @@ def _reachable(plant: Any, trials) -> np.ndarray:
 def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=None):
     """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk.
 
-    ``clock``, a dict, accumulates ``device_wait_s`` (time blocked on a
-    segment's outputs) and ``host_reduce_s`` (time reducing them).
+    ``clock``, a dict, accumulates ``compute_s`` (the whole call),
+    ``segments_s`` (its loop over segments), ``device_wait_s`` (blocked on a
+    segment's outputs) and ``host_reduce_s`` (reducing them).
     """
     clock = {} if clock is None else clock
-    for key in ("device_wait_s", "host_reduce_s"):
+    for key in ("compute_s", "segments_s", "device_wait_s", "host_reduce_s"):
         clock.setdefault(key, 0.0)
     horizon = horizon_of(settings)
     seg = runner.Segmented(plant, horizon, settings["segment"], scenario, reduce=_reduce)
@@ -319,6 +320,7 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
     at = min(round(settings["report_s"] * settings["record_hz"]), seg.n_rec - 1)
 
     def compute(trials, n):
+        t_in = time.perf_counter()
         trials = jax.device_get(trials)
         idx = np.minimum(np.arange(chunk), n - 1)  # pad to the chunk: one shape, one compile
         block = jax.tree_util.tree_map(lambda x: x[idx], trials)
@@ -326,6 +328,7 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
         red = stats.TrialReducer(
             n, seg.n_rec, settings["record_hz"], at, angles, settings["store_every"]
         )
+        t_seg = time.perf_counter()
         for start, k, out, finite in seg.segments(gains, block):
             t0 = time.perf_counter()
             out, finite = jax.device_get((out, finite))
@@ -335,8 +338,10 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
             clock["host_reduce_s"] += time.perf_counter() - t1
             if progress is not None:
                 progress.advance(n, k)
+        clock["segments_s"] += time.perf_counter() - t_seg
         res = red.result()
         res["reachable"] = _reachable(plant, trials)
+        clock["compute_s"] += time.perf_counter() - t_in
         return res
 
     return compute, seg
@@ -358,7 +363,8 @@ def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int) -> d
     the run then loads them; call only where `can_precompile`.
 
     Returns:
-      ``{(scenario name, periods): Compiled}`` of the segment calls.
+      ``{scenario name: {"init": reset, periods: segment call}}``, the
+      ``Compiled`` executables (`runner.Segmented.executables`).
     """
     horizon = horizon_of(settings)
     one = sampler(plant, ranges, settings, scenarios[0])(0, 1)
@@ -373,7 +379,11 @@ def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int) -> d
         keys += [(sc.name, k) for k in sorted(set(seg.lengths()))]
     done, wall = runner.compile_in_parallel(jobs)
     print(f"compiled {len(jobs)} calls for {len(scenarios)} scenario(s) in {wall:.1f} s")
-    return {k: c for k, c in zip(keys, done, strict=True) if k is not None}
+    reset = done[0]
+    out = {sc.name: {"init": reset} for sc in scenarios}
+    for key, c in zip(keys[1:], done[1:], strict=True):
+        out[key[0]][key[1]] = c
+    return out
 
 
 def _chunk_dir(out: Path, name: str) -> Path:
@@ -392,8 +402,10 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
         returning a `jaxident.progress.Progress`, or None for none.
       phases: a dict that receives the wall time of each phase [s]:
         ``compile`` (`precompile`, and choosing the chunk), ``run_<scenario>`` (each
-        scenario's chunks, their compilation if not precompiled included),
-        ``device_wait`` and ``host_reduce`` (within the runs), ``summary``.
+        scenario's chunks: drawing the trials, `chunk_compute`, writing;
+        their compilation where not precompiled), within the runs
+        ``compute``, ``segments``, ``device_wait`` and ``host_reduce``
+        (`chunk_compute`'s clock), and ``summary``.
 
     Returns:
       The summary (also written to ``out/summary.json``).
@@ -406,7 +418,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     validation.check_gains(gains)
     horizon = horizon_of(settings)
     scenarios = [scenario_of(settings, n) for n in settings["scenarios"]]
-    precompiled_at = None  # the chunk `precompile` compiled for
+    precompiled_at, executables = None, {}  # the chunk `precompile` compiled for, and what
     if settings["chunk"] is None:  # a new study: every scenario to run
         sc = scenarios[0]
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
@@ -415,8 +427,8 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
         call = None
         if can_precompile():  # all calls at the candidate at once; one gives the analysis
             precompiled_at, _ = chunk_candidate(settings["plant"], settings["trials"])
-            calls = precompile(plant, gains, scenarios, settings, ranges, precompiled_at)
-            call = calls[(sc.name, seg.segment)]
+            executables = precompile(plant, gains, scenarios, settings, ranges, precompiled_at)
+            call = executables[sc.name][seg.segment]
         chunk, info = auto_chunk(
             settings["plant"], seg, gains, one, settings["trials"], n_store, compiled=call
         )
@@ -441,7 +453,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     done = sum(done_of.values())
     todo = [sc for sc in scenarios if done_of[sc.name] < n]
     if todo and can_precompile() and precompiled_at != chunk:
-        precompile(plant, gains, todo, settings, ranges, chunk)
+        executables = precompile(plant, gains, todo, settings, ranges, chunk)
     tick = _phase(phases, "compile", tick)
     n_rec, per = horizon.layout(plant.dt)
     progress = None
@@ -450,7 +462,8 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     clock = {}
     try:
         for sc in scenarios:
-            compute, _ = chunk_compute(plant, gains, sc, settings, progress, clock)
+            compute, seg = chunk_compute(plant, gains, sc, settings, progress, clock)
+            seg.executables = executables.get(sc.name, {})
             label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
             runner.run_chunked(
                 plant,

@@ -318,16 +318,15 @@ def test_killed_study_resumes_to_the_same_summary_bit_for_bit(tmp_path):
     # killed one recorded nothing.
     for d in (full, cut):
         (row,) = json.loads((d / "timing.json").read_text())["runs"]
-        ph = row["phases_s"]
-        assert set(ph) == {"compile", "run_rotational", "run_translational", "device_wait",
-                           "host_reduce", "summary"}  # fmt: skip
+        ph, ms = row["phases_s"], 2e-3  # each phase is rounded to the millisecond
+        assert set(ph) == {"compile", "run_rotational", "run_translational", "compute",
+                           "segments", "device_wait", "host_reduce", "summary"}  # fmt: skip
         assert min(ph.values()) >= 0.0
         top = ph["compile"] + ph["run_rotational"] + ph["run_translational"] + ph["summary"]
-        assert top <= row["wall_s"] + 1e-3  # the phases lie within the invocation
-        assert (
-            ph["device_wait"] + ph["host_reduce"]
-            <= ph["run_rotational"] + ph["run_translational"] + 1e-3
-        )
+        assert top <= row["wall_s"] + ms  # the phases lie within the invocation
+        runs = ph["run_rotational"] + ph["run_translational"]
+        assert ph["device_wait"] + ph["host_reduce"] <= ph["segments"] + ms
+        assert ph["segments"] <= ph["compute"] <= runs + ms
     # Not a tty: one line per chunk, and the resumed run starts from what was kept.
     lines = [x for x in again.stderr.splitlines() if x.startswith("study ")]
     assert lines and lines[-1].startswith("study translational: 12/12 trials")
@@ -360,3 +359,14 @@ def test_replay_equals_the_study_trial(tmp_path):
         )
     np.testing.assert_allclose(tr["force_peak"].max(), row["peak_force"], 0, REPLAY_FORCE_ATOL)
     assert row["finite"] and got["finite"]
+
+
+def test_band_percentiles_equal_nanpercentile():
+    """The bands' fast path (no NaN: one partition) gives nanpercentile's values."""
+    from jaxident import report
+
+    y = np.random.default_rng(3).lognormal(size=(1001, 17)).astype(np.float32)
+    qs = (5, 50, 95)
+    np.testing.assert_array_equal(report.percentiles(y, qs), np.nanpercentile(y, qs, axis=0))
+    y[::7, 3] = np.nan  # with NaN it is nanpercentile itself
+    np.testing.assert_array_equal(report.percentiles(y, qs), np.nanpercentile(y, qs, axis=0))
