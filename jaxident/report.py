@@ -261,18 +261,22 @@ def percentiles(y: np.ndarray, qs) -> np.ndarray:
     return np.percentile(y, qs, axis=0)
 
 
-def plot_bands(ax, t: np.ndarray, y: np.ndarray) -> None:
-    """The 5–95 % band, the median and the mean of ``y`` (trials × samples) over ``t``."""
-    lo, med, hi = percentiles(y, [5, 50, 95])
+BAND_PERCENTILES = (5, 50, 95)
+
+
+def plot_bands(ax, t: np.ndarray, y: np.ndarray, pct=None) -> None:
+    """The 5–95 % band, the median and the mean of ``y`` (trials × samples) over ``t``
+    (``pct``: its `BAND_PERCENTILES`, if computed already)."""
+    lo, med, hi = percentiles(y, BAND_PERCENTILES) if pct is None else pct
     ax.fill_between(t, lo, hi, color="0.8", lw=0, label="5–95 %")
     ax.plot(t, med, color="k", lw=1.2, label="median")
     ax.plot(t, np.nanmean(y, 0), color="C3", lw=0.8, ls="--", label="mean")
 
 
-def plot_bound(ax, t: np.ndarray, bound: np.ndarray) -> None:
+def plot_bound(ax, t: np.ndarray, bound: np.ndarray, pct=None) -> None:
     """The controller's 95 % bound on an error (§2.9) over the trials: its 5–95 %
     spread as a blue band, its median dotted; an error below it is inside its region."""
-    lo, mid, hi = percentiles(bound, (5, 50, 95))
+    lo, mid, hi = percentiles(bound, BAND_PERCENTILES) if pct is None else pct
     ax.fill_between(t, lo, hi, color="C0", alpha=0.12, lw=0)
     ax.plot(t, mid, color="C0", lw=1.0, ls=":", label="95 % bound (median, 5–95 %)")
 

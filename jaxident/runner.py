@@ -289,6 +289,31 @@ class Segmented:
         if pending is not None:
             yield pending
 
+    def stream(self, gains: Gains, trials: TrialParams, consume: Callable, data=None) -> None:
+        """Run every segment; ``consume(first period, periods, out, finite)`` takes each
+        (out on the device) in a worker thread, in order, while the next one runs.
+
+        On a GPU the call of a segment holds its thread until it has run
+        (XLA's GPU while loop reads its condition back on the host each
+        iteration; measured on an H100, benchmarks/README.md), so the copy
+        and the reduction of segment i must run in another thread to overlap
+        the call of i + 1; on a CPU the call returns at once and the worker
+        waits for the outputs instead. At most two segments' outputs are alive. An error in
+        ``consume`` is raised here.
+        """
+        ex = self.executables
+        carry = ex.get("init", self.init_fn())(trials)
+        start, prev = 0, None
+        with ThreadPoolExecutor(max_workers=1) as worker:
+            for k in self.lengths():
+                carry, out, finite = (ex[k] if k in ex else self.advance_fn(k))(gains, carry, data)
+                if prev is not None:
+                    prev.result()  # segment i − 1 consumed before i + 1 is called
+                prev = worker.submit(consume, start, k, out, finite)
+                start += k
+            if prev is not None:
+                prev.result()
+
     def run(self, gains, trials, data=None, progress=None, keep=None):
         """The whole horizon: (outputs concatenated over time, as NumPy; finite flags).
 

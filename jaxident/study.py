@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -328,8 +329,8 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
         red = stats.TrialReducer(
             n, seg.n_rec, settings["record_hz"], at, angles, settings["store_every"]
         )
-        t_seg = time.perf_counter()
-        for start, k, out, finite in seg.segments(gains, block):
+
+        def consume(start, k, out, finite):  # in `stream`'s worker thread, in order
             t0 = time.perf_counter()
             out, finite = jax.device_get((out, finite))
             t1 = time.perf_counter()
@@ -338,6 +339,9 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
             clock["host_reduce_s"] += time.perf_counter() - t1
             if progress is not None:
                 progress.advance(n, k)
+
+        t_seg = time.perf_counter()
+        seg.stream(gains, block, consume)
         clock["segments_s"] += time.perf_counter() - t_seg
         res = red.result()
         res["reachable"] = _reachable(plant, trials)
@@ -567,20 +571,32 @@ def plot_study_bands(out: Path, name: str, settings: dict) -> None:
     flags = load_results(out, name, keys=("finite", "reachable"))
     keep = flags["finite"] & flags["reachable"]
     qs = stats.estimated(sc)
+    # The errors' series and their bounds' (absent in a study from before §2.9),
+    # the bulk of a study's data; their percentiles in threads (NumPy's
+    # partition releases the GIL), half a second each at 65 536 trials.
+    names = [f"series_{x}" for q in qs for x in (q, stats.BOUND_OF[q])]
+    loaded = load_results(out, name, keys=names).items()
+    series = {k: v if keep.all() else v[keep] for k, v in loaded}
+    bands = int(keep.sum()) > report.BAND_ABOVE
+    pct = {}
+    if bands:
+        with ThreadPoolExecutor(max_workers=len(series)) as pool:
+            done = pool.map(
+                lambda v: report.percentiles(v, report.BAND_PERCENTILES), series.values()
+            )
+            pct = dict(zip(series, done, strict=True))
     fig, axes = plt.subplots(len(qs), 1, figsize=(6, 2.2 * len(qs)), sharex=True, squeeze=False)
     for ax, q in zip(axes[:, 0], qs, strict=True):
-        # One error at a time: the series are the bulk of a study's data.
-        y = load_results(out, name, keys=(f"series_{q}",))[f"series_{q}"][keep]
+        y = series[f"series_{q}"]
         t = np.arange(y.shape[1]) * settings["store_every"] / settings["record_hz"]
-        if y.shape[0] > report.BAND_ABOVE:
-            report.plot_bands(ax, t, y)
+        if bands:
+            report.plot_bands(ax, t, y, pct[f"series_{q}"])
         elif y.shape[0]:
             ax.plot(t, y.T, color="0.7", lw=0.6)
             ax.plot(t, y.mean(0), color="k", lw=1.5)
-        b = stats.BOUND_OF[q]
-        bound = load_results(out, name, keys=(f"series_{b}",)).get(f"series_{b}")
-        if bound is not None and bound[keep].size:  # (absent in a study from before §2.9)
-            report.plot_bound(ax, t, bound[keep])
+        b = f"series_{stats.BOUND_OF[q]}"
+        if b in series and series[b].size:
+            report.plot_bound(ax, t, series[b], pct.get(b))
         ax.set_ylabel(report._NAMES[q])
         ax.set_yscale("log")
         ax.grid(alpha=0.3)

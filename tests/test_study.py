@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -68,6 +69,22 @@ def test_precompiled_calls_are_the_programs_the_run_calls():
         for f in out:
             np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
         np.testing.assert_array_equal(finite, finite_c)
+    # `stream` with those executables: the same bits, consumed in order in its worker.
+    seg.executables = {"init": init, **call}
+    got = []
+    seg.stream(g, trials, lambda s, k, out, fin: got.append((s, k, jax.device_get((out, fin)))))
+    assert [(s, k) for s, k, _ in got] == [(0, 20), (20, 20), (40, 10)]
+    for (_, _, (out, finite)), (out_c, finite_c) in zip(got, outs, strict=True):
+        for f in out:
+            np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
+        np.testing.assert_array_equal(finite, finite_c)
+
+    def fail(s, k, out, fin):
+        if s > 0:
+            raise RuntimeError("consumer failed")
+
+    with pytest.raises(RuntimeError, match="consumer failed"):
+        seg.stream(g, trials, fail)
 
 
 def test_a_failed_compilation_job_is_raised():
