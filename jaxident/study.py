@@ -26,6 +26,7 @@ import jax
 import numpy as np
 
 from jaxident import report, runner, stats, validation
+from jaxident.jsonfile import write_json
 from jaxident.physics import get_physics
 from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, get_scenario
@@ -158,12 +159,6 @@ def gains_of(settings: dict) -> Gains:
 
 def horizon_of(settings: dict) -> Horizon:
     return Horizon(seconds=settings["horizon_s"], record_hz=settings["record_hz"])
-
-
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, allow_nan=False))
-    tmp.replace(path)
 
 
 def load_settings(out) -> dict:
@@ -357,7 +352,7 @@ def can_precompile() -> bool:
     return bool(jax.config.jax_compilation_cache_dir) and len(jax.devices()) == 1
 
 
-def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int) -> dict:
+def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int, one=None) -> dict:
     """Compile the reset and the segment calls of all ``scenarios`` at ``chunk`` at once.
 
     The scenario is static in a segment call, so each compiles its own
@@ -366,12 +361,14 @@ def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int) -> d
     (`runner.compile_in_parallel`) into the persistent compilation cache,
     the run then loads them; call only where `can_precompile`.
 
+    ``one``: a trial (a batch of one) for the shapes, drawn if None.
+
     Returns:
       ``{scenario name: {"init": reset, periods: segment call}}``, the
       ``Compiled`` executables (`runner.Segmented.executables`).
     """
     horizon = horizon_of(settings)
-    one = sampler(plant, ranges, settings, scenarios[0])(0, 1)
+    one = sampler(plant, ranges, settings, scenarios[0])(0, 1) if one is None else one
     jobs, keys = [], []
     for i, sc in enumerate(scenarios):
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
@@ -431,7 +428,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
         call = None
         if can_precompile():  # all calls at the candidate at once; one gives the analysis
             precompiled_at, _ = chunk_candidate(settings["plant"], settings["trials"])
-            executables = precompile(plant, gains, scenarios, settings, ranges, precompiled_at)
+            executables = precompile(plant, gains, scenarios, settings, ranges, precompiled_at, one)
             call = executables[sc.name][seg.segment]
         chunk, info = auto_chunk(
             settings["plant"], seg, gains, one, settings["trials"], n_store, compiled=call
@@ -446,7 +443,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
         raise ValueError(f"--chunk must be a multiple of the {len(jax.devices())} devices")
     out.mkdir(parents=True, exist_ok=True)
     if not (out / SETTINGS).exists():
-        _write_json(out / SETTINGS, settings)
+        write_json(out / SETTINGS, settings, indent=1)
 
     n, chunk = settings["trials"], settings["chunk"]
     done_of = {}
@@ -510,7 +507,7 @@ def record_timing(out, wall_s: float, phases: dict | None = None) -> None:
     path = Path(out) / "timing.json"
     runs = json.loads(path.read_text())["runs"] if path.exists() else []
     row = {"wall_s": float(wall_s), **({"phases_s": phases} if phases else {})}
-    _write_json(path, {"runs": [*runs, row]})
+    write_json(path, {"runs": [*runs, row]}, indent=1)
 
 
 def load_results(out, name: str, series: bool = False, keys=None) -> dict[str, np.ndarray]:
@@ -555,7 +552,7 @@ def summarize(out) -> dict:
         finals[name] = {q: use[f"{q}_at_report"][fin] for q in stats.estimated(sc)}
     if missing:
         raise ValueError(f"{out}: scenarios {missing} are not finished; rerun the study")
-    _write_json(out / "summary.json", summary)
+    write_json(out / "summary.json", summary, indent=1)
     (out / "summary.md").write_text(markdown(summary))
     report.plot_cdf(out / "cdf.png", finals, settings["report_s"])
     for name in settings["scenarios"]:

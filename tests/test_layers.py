@@ -3,7 +3,8 @@
 Every ``import`` statement counts, those inside functions included. Layers,
 lowest first (a module may import its own layer or any below it):
 
-0. ``types``, ``physics``, ``geometry``, ``smallmat``, ``scenarios``, ``jaxconfig``, ``presets``
+0. ``types``, ``physics``, ``geometry``, ``smallmat``, ``scenarios``, ``jaxconfig``, ``presets``,
+   ``stats``, ``progress``, ``jsonfile``
 1. ``kalman``, ``adaptive``, ``ects``, ``kinematics``, ``validation``, ``trials``, ``models``
 2. ``controller``, ``plants.*``, ``metrics``
 3. ``rollout``
@@ -33,6 +34,7 @@ LAYERS = {
         "stats",
         "progress",
         "presets",
+        "jsonfile",
     ],
     1: ["kalman", "adaptive", "ects", "kinematics", "validation", "trials", "uncertainty"],
     2: ["controller", "plants", "metrics", "models"],

@@ -41,6 +41,7 @@ import numpy as np
 
 from jaxident import controller, kalman, stats, uncertainty
 from jaxident.geometry import plane_basis, unit
+from jaxident.jsonfile import write_json
 from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
 from jaxident.rollout import errors_now, initial_carry, joint_location_error
 from jaxident.scenarios import DEFAULT_LOOP, OBSERVATIONS, get_scenario
@@ -224,7 +225,7 @@ def main(argv=None) -> int:
     observation = args.observation or default_observation(args.plant)
     result = run(args.trials, args.seed, args.horizon, args.sigma0, observation, names, args.plant)
     result["wall_s"] = time.perf_counter() - t0
-    (args.out / "coverage.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    write_json(args.out / "coverage.json", result)
     print(markdown(result))
     print(f"wrote {args.out / 'coverage.json'} ({result['wall_s']:.0f} s)")
     return 0

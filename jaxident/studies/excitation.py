@@ -32,6 +32,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import gains_from_json
+from jaxident.jsonfile import write_json
 from jaxident.plants.factory import make_plant
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
@@ -171,7 +172,7 @@ def main(argv=None) -> int:
     out["wall_s"] = time.perf_counter() - t0
     out["batch_wall_s"] = wall
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "excitation.json").write_text(json.dumps(out, indent=2, allow_nan=False))
+    write_json(args.out / "excitation.json", out)
     plot(args.out / "excitation.png", traces, fields)
     for name, row in out["results"].items():
         print(name, json.dumps({q: row[q] for q in fields}), flush=True)

@@ -26,10 +26,11 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
+from jaxident.jsonfile import write_json
 from jaxident.plants.factory import make_plant, plant_scenario
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.studies.preset import HELDOUT
+from jaxident.studies.preset import HELDOUT, mean_peak_force
 from jaxident.trials import checked_trials
 
 TIMES_S = (5.0, 10.0, 15.0, 20.0, 22.5, 25.0, 27.5, 30.0)
@@ -101,13 +102,14 @@ def main(argv=None) -> int:
             theta = np.asarray(trace.theta_t)[finite]
             rows[f"{f:g}"] = {
                 "theta_t": [float(theta[:, report_index(trace, s)].mean()) for s in times],
-                "force_peak": float(np.asarray(trace.force_peak)[finite].max(axis=1).mean()),
+                "force_peak": mean_peak_force(trace, finite),
                 "finite": int(finite.sum()),
             }
         result["gains"][name] = {"loop": sc.loop, "wall_s": wall, "rows": rows}
         print(name, json.dumps(rows), flush=True)
+        write_json(args.out / "friction.json", result)  # each gain set as it ends
     result["wall_s"] = time.perf_counter() - t_all
-    (args.out / "friction.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    write_json(args.out / "friction.json", result)
     print(f"wrote {args.out / 'friction.json'} ({result['wall_s']:.0f} s)")
     return 0
 

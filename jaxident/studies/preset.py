@@ -38,6 +38,7 @@ import numpy as np
 
 from jaxident import gains_io, runner
 from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
+from jaxident.jsonfile import write_json
 from jaxident.plants.factory import (
     JOINT_OBSERVATION,
     default_limit_stop,
@@ -135,10 +136,15 @@ def friction_bin(scenario: str, physics, ranges) -> np.ndarray | None:
     return np.mean(pos, axis=0) > 0.5 if pos else None
 
 
+def mean_peak_force(trace, keep) -> float:
+    """The mean over the ``keep`` trials of each trial's peak contact force [N] (bar 4's)."""
+    return float(np.asarray(trace.force_peak)[keep].max(axis=1).mean())
+
+
 def _means(sc, trace, finite, idx, mask=None) -> dict:
     keep = finite if mask is None else finite & mask
     row = {q: float(np.asarray(getattr(trace, q))[keep, idx].mean()) for q in estimated(sc)}
-    row["force_peak"] = float(np.asarray(trace.force_peak)[keep].max(axis=1).mean())
+    row["force_peak"] = mean_peak_force(trace, keep)
     row["n"] = int(keep.sum())
     return row
 
@@ -292,20 +298,21 @@ def evaluate(
         p: {g: default_limit_stop(p, loop) for g, loop in settings["loops"].items()} for p in plants
     }
     table, t0 = {}, time.perf_counter()
+    result = {
+        "settings": {**settings, "initial_errors": list(settings["initial_errors"])},
+        "table": table,
+    }
     for plant in plants:
         table[plant] = {}
         for k, err in enumerate(settings["initial_errors"]):
             rows, series = heldout(plant, gains, err, settings)
             table[plant][f"{err:g}"] = rows
             print(f"{plant} initial error {err:g}: {json.dumps(rows)}", flush=True)
+            write_json(out / "heldout.json", result)  # each table as it ends
             if k == 0:
                 plot(out / f"heldout_{plant}.png", series)
-    result = {
-        "settings": {**settings, "initial_errors": list(settings["initial_errors"])},
-        "table": table,
-        "wall_s": time.perf_counter() - t0,
-    }
-    (out / "heldout.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    result["wall_s"] = time.perf_counter() - t0
+    write_json(out / "heldout.json", result)
     (out / "heldout.md").write_text(markdown(table, settings))
     return result
 
@@ -363,7 +370,7 @@ def make(out: Path, plants) -> dict:
         },
         "heldout": result,
     }
-    (out / "preset.json").write_text(json.dumps(preset, indent=2, allow_nan=False))
+    write_json(out / "preset.json", preset)
     print(f"wrote {out / 'preset.json'}; ship it as jaxident/presets/tuned.json")
     print_bars(result, HELDOUT["initial_errors"][0])
     return preset

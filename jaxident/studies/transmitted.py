@@ -18,7 +18,6 @@ plots the shifts against ℓ.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
@@ -26,6 +25,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
+from jaxident.jsonfile import write_json
 from jaxident.plants.factory import make_plant
 from jaxident.presets import NAMES as PRESETS
 from jaxident.rollout import Horizon
@@ -162,7 +162,7 @@ def main(argv=None) -> int:
                 vals = " ".join(f"{k} {v:.4g}" for k, v in r.items())
                 print(f"{name:13s} {obs:6s} ℓ={ell:6s} {vals}")
     result["wall_s"] = time.perf_counter() - t0
-    (args.out / "transmitted.json").write_text(json.dumps(result, indent=2, allow_nan=False))
+    write_json(args.out / "transmitted.json", result)
     plot(args.out / "transmitted.png", scenarios, OFFSETS_M)
     print(f"wrote {args.out}/transmitted.json and transmitted.png ({result['wall_s']:.0f} s)")
     return 0

@@ -1,0 +1,20 @@
+"""`jsonfile.write_json`: a result file is written whole or not at all."""
+
+import json
+import math
+
+import pytest
+
+from jaxident.jsonfile import write_json
+
+
+def test_write_json_replaces_whole_and_keeps_the_last_good_version(tmp_path):
+    path = tmp_path / "result.json"
+    write_json(path, {"rows": [1, 2]})
+    assert json.loads(path.read_text()) == {"rows": [1, 2]}
+    write_json(path, {"rows": [1, 2, 3]})  # a study's next part
+    assert json.loads(path.read_text()) == {"rows": [1, 2, 3]}
+    with pytest.raises(ValueError):  # NaN is not JSON: refused, the file stays as it was
+        write_json(path, {"rows": [math.nan]})
+    assert json.loads(path.read_text()) == {"rows": [1, 2, 3]}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]
