@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -387,11 +388,13 @@ def compile_in_parallel(jobs: Sequence[Callable], workers: int | None = None) ->
 
     XLA compiles with the GIL released, so the jobs overlap where the host
     has cores to spare (a GPU host compiling several scenarios' calls); on
-    a small CPU they take about as long as one after another. A job's
-    error is raised here.
+    a small CPU they take about as long as one after another. ``workers``
+    defaults to one thread a job, at most one a core (each compilation
+    holds its own memory while it runs). A job's error is raised here.
     """
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=workers or len(jobs) or 1) as pool:
+    workers = workers or max(1, min(len(jobs), os.cpu_count() or 1))
+    with ThreadPoolExecutor(max_workers=workers) as pool:
         results = [f.result() for f in [pool.submit(job) for job in jobs]]
     return results, time.perf_counter() - t0
 
