@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 
@@ -17,4 +18,13 @@ def write_json(path, data, indent: int = 2) -> Path:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=indent, allow_nan=False))
     tmp.replace(path)
+    return path
+
+
+def write_final(path, result: dict, t0: float) -> Path:
+    """A study's last write: ``result["wall_s"]`` since ``t0`` (`time.perf_counter`),
+    `write_json`, and a line saying so. A result without ``wall_s`` is a run cut short."""
+    result["wall_s"] = time.perf_counter() - t0
+    path = write_json(path, result)
+    print(f"wrote {path} ({result['wall_s']:.0f} s)")
     return path

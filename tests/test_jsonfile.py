@@ -18,3 +18,14 @@ def test_write_json_replaces_whole_and_keeps_the_last_good_version(tmp_path):
         write_json(path, {"rows": [math.nan]})
     assert json.loads(path.read_text()) == {"rows": [1, 2, 3]}
     assert sorted(p.name for p in tmp_path.iterdir()) == ["result.json"]
+
+
+def test_write_final_adds_the_wall_time(tmp_path, capsys):
+    import time
+
+    from jaxident.jsonfile import write_final
+
+    path = write_final(tmp_path / "r.json", {"rows": [1]}, time.perf_counter() - 2.0)
+    got = json.loads(path.read_text())
+    assert got["rows"] == [1] and 2.0 <= got["wall_s"] < 60.0
+    assert f"wrote {path}" in capsys.readouterr().out

@@ -41,7 +41,7 @@ import numpy as np
 
 from jaxident import controller, kalman, stats, uncertainty
 from jaxident.geometry import plane_basis, unit
-from jaxident.jsonfile import write_json
+from jaxident.jsonfile import write_final
 from jaxident.plants.factory import default_limit_stop, default_observation, make_plant
 from jaxident.rollout import errors_now, initial_carry, joint_location_error
 from jaxident.scenarios import DEFAULT_LOOP, OBSERVATIONS, get_scenario
@@ -224,10 +224,8 @@ def main(argv=None) -> int:
     names = tuple(s for s in args.scenarios.split(",") if s)
     observation = args.observation or default_observation(args.plant)
     result = run(args.trials, args.seed, args.horizon, args.sigma0, observation, names, args.plant)
-    result["wall_s"] = time.perf_counter() - t0
-    write_json(args.out / "coverage.json", result)
     print(markdown(result))
-    print(f"wrote {args.out / 'coverage.json'} ({result['wall_s']:.0f} s)")
+    write_final(args.out / "coverage.json", result, t0)
     return 0
 
 

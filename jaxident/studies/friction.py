@@ -26,7 +26,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
-from jaxident.jsonfile import write_json
+from jaxident.jsonfile import write_final, write_json
 from jaxident.plants.factory import make_plant, plant_scenario
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
@@ -108,9 +108,7 @@ def main(argv=None) -> int:
         result["gains"][name] = {"loop": sc.loop, "wall_s": wall, "rows": rows}
         print(name, json.dumps(rows), flush=True)
         write_json(args.out / "friction.json", result)  # each gain set as it ends
-    result["wall_s"] = time.perf_counter() - t_all
-    write_json(args.out / "friction.json", result)
-    print(f"wrote {args.out / 'friction.json'} ({result['wall_s']:.0f} s)")
+    write_final(args.out / "friction.json", result, t_all)
     return 0
 
 

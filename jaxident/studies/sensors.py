@@ -28,7 +28,7 @@ import numpy as np
 
 from jaxident import runner
 from jaxident.gains_io import load_preset, loop_for
-from jaxident.jsonfile import write_json
+from jaxident.jsonfile import write_final, write_json
 from jaxident.plants.factory import make_plant, plant_scenario
 from jaxident.presets import NAMES as PRESETS
 from jaxident.report import report_index
@@ -154,9 +154,7 @@ def main(argv=None) -> int:
             result["scenarios"].setdefault(sc.name, {})[f"{n_sensors}_sensors"] = row
             print(sc.name, n_sensors, json.dumps(row), flush=True)
         write_json(args.out / "sensors.json", result)  # each sensor count as it ends
-    result["wall_s"] = time.perf_counter() - t_all
-    write_json(args.out / "sensors.json", result)
-    print(f"wrote {args.out / 'sensors.json'} ({result['wall_s']:.0f} s)")
+    write_final(args.out / "sensors.json", result, t_all)
     return 0
 
 
