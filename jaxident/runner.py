@@ -270,26 +270,6 @@ class Segmented:
         """The periods of each call, in order (the last one shorter if they do not divide)."""
         return [min(self.segment, self.n_rec - s) for s in range(0, self.n_rec, self.segment)]
 
-    def segments(self, gains: Gains, trials: TrialParams, data: ScenarioData | None = None):
-        """Yield ``(first period, periods, out, finite)`` per segment, out on the device.
-
-        Each segment is dispatched before the previous one is yielded, so the
-        device computes segment i + 1 while the caller copies and reduces
-        segment i (one more segment's outputs alive on the device).
-        """
-        ex = self.executables
-        carry = ex.get("init", self.init_fn())(trials)
-        pending = None
-        start = 0
-        for k in self.lengths():
-            carry, out, finite = (ex[k] if k in ex else self.advance_fn(k))(gains, carry, data)
-            if pending is not None:
-                yield pending
-            pending = (start, k, out, finite)
-            start += k
-        if pending is not None:
-            yield pending
-
     def stream(self, gains: Gains, trials: TrialParams, consume: Callable, data=None) -> None:
         """Run every segment; ``consume(first period, periods, out, finite)`` takes each
         (out on the device) in a worker thread, in order, while the next one runs.
@@ -321,15 +301,18 @@ class Segmented:
         ``progress.advance(keep, periods)`` is called after each segment
         (``keep``: the number of real trials in the block, default all).
         """
-        outs, flags = [], None
-        for _, k, out, finite in self.segments(gains, trials, data):
+        outs, flags = [], []
+
+        def consume(_, k, out, finite):
             out, finite = jax.device_get((out, finite))
             outs.append(out)
-            flags = finite if flags is None else flags & finite
+            flags.append(finite)
             if progress is not None:
-                n = np.asarray(finite).shape[0] if keep is None else keep
-                progress.advance(n, k)
-        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *outs), flags
+                progress.advance(np.asarray(finite).shape[0] if keep is None else keep, k)
+
+        self.stream(gains, trials, consume, data)
+        finite = np.logical_and.reduce(flags)
+        return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs, axis=1), *outs), finite
 
     def memory_bytes(self, gains: Gains, trial: TrialParams, batch: int, data=None) -> int:
         """Device memory of one segment call at ``batch`` trials, from XLA's memory analysis.
@@ -337,7 +320,7 @@ class Segmented:
         Lowers and compiles the segment call for ``batch`` copies of the
         shapes of ``trial`` (a batch of one; nothing runs) and adds the
         arguments, twice the outputs and the temporaries of
-        ``memory_analysis()`` (`segments` keeps one segment's outputs while
+        ``memory_analysis()`` (`stream` keeps one segment's outputs while
         the next runs). With the
         persistent compilation cache on, the later call at that batch loads
         this compilation instead of compiling again.
@@ -360,7 +343,7 @@ class Segmented:
         """Jobs compiling the reset, then each segment length in increasing order, at
         ``batch`` (`compile`): no-argument callables to run in threads
         (`compile_in_parallel`), each returning its ``Compiled`` (which
-        `executables` takes, by "init" and periods, for `segments` to call
+        `executables` takes, by "init" and periods, for `stream` to call
         without tracing again)."""
         trials = _batch_of(trial, batch)
         jobs = [lambda: self.init_fn().lower(trials).compile()]
@@ -376,7 +359,7 @@ def planned_bytes(compiled) -> int:
     if m is None:
         raise ValueError("this backend gives no memory analysis: pass --chunk N")
     # Outputs twice: the previous segment's are still alive while the next
-    # one runs (`segments`); counting its carry again errs large.
+    # one runs (`Segmented.stream`); counting its carry again errs large.
     return int(m.argument_size_in_bytes + 2 * m.output_size_in_bytes + m.temp_size_in_bytes)
 
 

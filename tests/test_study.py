@@ -65,19 +65,18 @@ def test_precompiled_calls_are_the_programs_the_run_calls():
     for k in seg.lengths():
         carry, out, finite = call[k](g, carry, None)
         outs.append((out, finite))
-    for (_, _, out, finite), (out_c, finite_c) in zip(seg.segments(g, trials), outs, strict=True):
-        for f in out:
-            np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
-        np.testing.assert_array_equal(finite, finite_c)
-    # `stream` with those executables: the same bits, consumed in order in its worker.
-    seg.executables = {"init": init, **call}
-    got = []
-    seg.stream(g, trials, lambda s, k, out, fin: got.append((s, k, jax.device_get((out, fin)))))
-    assert [(s, k) for s, k, _ in got] == [(0, 20), (20, 20), (40, 10)]
-    for (_, _, (out, finite)), (out_c, finite_c) in zip(got, outs, strict=True):
-        for f in out:
-            np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
-        np.testing.assert_array_equal(finite, finite_c)
+    # `stream` through the jitted calls, then with those executables: the same bits,
+    # consumed in order in its worker.
+    for executables in ({}, {"init": init, **call}):
+        seg.executables = executables
+        got = []
+        keep = lambda s, k, out, fin, got=got: got.append((s, k, jax.device_get((out, fin))))
+        seg.stream(g, trials, keep)
+        assert [(s, k) for s, k, _ in got] == [(0, 20), (20, 20), (40, 10)]
+        for (_, _, (out, finite)), (out_c, finite_c) in zip(got, outs, strict=True):
+            for f in out:
+                np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
+            np.testing.assert_array_equal(finite, finite_c)
 
     def fail(s, k, out, fin):
         if s > 0:
