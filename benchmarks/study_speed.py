@@ -33,6 +33,7 @@ import time
 from pathlib import Path
 
 from benchmarks.common import environment
+from jaxident.study import format_phases
 
 _REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = "translational,rotational,simultaneous"
@@ -127,7 +128,7 @@ def main(argv=None) -> int:
             flush=True,
         )
         if phases:
-            print("  " + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()), flush=True)
+            print("  " + format_phases(phases), flush=True)
         if not row["completed"]:
             print(f"  {case} did not complete; its output ends:\n{r['tail']}", file=sys.stderr)
     dest = args.out / time.strftime("%Y-%m-%d")
