@@ -297,10 +297,12 @@ def _reachable(plant: Any, trials) -> np.ndarray:
     return np.asarray(plant.reachable(trials), bool)
 
 
-def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=None):
+def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=None,
+                  executables=None):  # fmt: skip
     """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk.
 
-    ``clock``, a dict, accumulates ``compute_s`` (the whole call),
+    ``executables``: the scenario's calls from `precompile`, if any. ``clock``, a dict,
+    accumulates ``compute_s`` (the whole call),
     ``segments_s`` (its loop over segments), ``device_wait_s`` (blocked on a
     segment's outputs) and ``host_reduce_s`` (reducing them).
     """
@@ -309,6 +311,7 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
         clock.setdefault(key, 0.0)
     horizon = horizon_of(settings)
     seg = runner.Segmented(plant, horizon, settings["segment"], scenario, reduce=_reduce)
+    seg.executables = executables or {}
     chunk = settings["chunk"]
     devices = jax.devices()
     mesh = runner.trial_mesh(devices) if len(devices) > 1 else None
@@ -347,9 +350,9 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
 
 
 def can_precompile() -> bool:
-    """Whether `precompile` serves the run: the persistent compilation cache is on
-    and there is one device (the sharded calls of several are other programs)."""
-    return bool(jax.config.jax_compilation_cache_dir) and len(jax.devices()) == 1
+    """Whether `precompile` serves the run: one device (the sharded calls of several
+    are other programs)."""
+    return len(jax.devices()) == 1
 
 
 def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int, one=None) -> dict:
@@ -358,33 +361,27 @@ def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int, one=
     The scenario is static in a segment call, so each compiles its own
     programs, one per segment length (13–15 s each for the analytic plant on
     an H100, 1–2 min for MJX). Compiled in parallel threads
-    (`runner.compile_in_parallel`) into the persistent compilation cache,
-    the run then loads them; call only where `can_precompile`.
+    (`runner.compile_in_parallel`), the run calls these executables
+    (`runner.Segmented.executables`); with the persistent compilation cache
+    on, a later run loads them from it. Call only where `can_precompile`.
 
     ``one``: a trial (a batch of one) for the shapes, drawn if None.
 
     Returns:
-      ``{scenario name: {"init": reset, periods: segment call}}``, the
-      ``Compiled`` executables (`runner.Segmented.executables`).
+      ``{scenario name: {"init": reset, periods: segment call}}``, the ``Compiled``s.
     """
     horizon = horizon_of(settings)
     one = sampler(plant, ranges, settings, scenarios[0])(0, 1) if one is None else one
-    jobs, keys = [], []
-    for i, sc in enumerate(scenarios):
+    jobs, lengths = [], {}
+    for sc in scenarios:
         seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
         reset, *calls = seg.precompile(gains, one, chunk)
-        if i == 0:  # the reset is the same program for all
-            jobs.append(reset)
-            keys.append(None)
-        jobs += calls
-        keys += [(sc.name, k) for k in sorted(set(seg.lengths()))]
+        jobs += calls if jobs else [reset, *calls]  # the reset is the same program for all
+        lengths[sc.name] = sorted(set(seg.lengths()))
     done, wall = runner.compile_in_parallel(jobs)
     print(f"compiled {len(jobs)} calls for {len(scenarios)} scenario(s) in {wall:.1f} s")
-    reset = done[0]
-    out = {sc.name: {"init": reset} for sc in scenarios}
-    for key, c in zip(keys[1:], done[1:], strict=True):
-        out[key[0]][key[1]] = c
-    return out
+    reset, calls = done[0], iter(done[1:])
+    return {name: {"init": reset, **{k: next(calls) for k in ks}} for name, ks in lengths.items()}
 
 
 def _chunk_dir(out: Path, name: str) -> Path:
@@ -463,8 +460,9 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     clock = {}
     try:
         for sc in scenarios:
-            compute, seg = chunk_compute(plant, gains, sc, settings, progress, clock)
-            seg.executables = executables.get(sc.name, {})
+            compute, _ = chunk_compute(
+                plant, gains, sc, settings, progress, clock, executables.get(sc.name)
+            )
             label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
             runner.run_chunked(
                 plant,
