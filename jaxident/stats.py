@@ -7,6 +7,8 @@ the same statistics the same way.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 CHI2_3_95 = 7.814727903251178  # 95 % quantile of χ² with 3 degrees of freedom
@@ -47,6 +49,72 @@ def estimated(scenario) -> tuple[str, ...]:
     return (*out, "pc_error")
 
 
+# The fields read at single samples (initial, report, final, coverage) and
+# as series; the other three are read only through their extremes.
+POINT_FIELDS = tuple(f for f in FIELDS if f not in ("force_peak", "qdot_peak", "limit_margin"))
+
+
+def coverage_indices(record_hz: float, n_samples: int) -> dict[float, int]:
+    """The sample of each `COVERAGE_TIMES_S` within the horizon."""
+    out = {at: int(round(at * record_hz)) for at in COVERAGE_TIMES_S}
+    return {at: j for at, j in out.items() if j < n_samples}
+
+
+def summarize_segment(seg: dict, stride: int = 1, xp=np) -> dict:
+    """What `TrialReducer.add_summary` takes of one segment: each field's extremes,
+    the last sample not converged by each criterion, and the `POINT_FIELDS` at
+    every ``stride``-th sample.
+
+    Args:
+      seg: the `FIELDS`, each of shape (..., k) for k samples.
+      stride: keep samples 0, stride, 2·stride, … of the segment.
+      xp: ``numpy`` on the host, ``jax.numpy`` on the device (same arithmetic:
+        max, min, comparisons and indices, so both give the same bits).
+    """
+    below = {"pc_error": CONVERGED_PC, "theta_t": CONVERGED_THETA, "theta_k": CONVERGED_THETA}
+    k = seg["pc_error"].shape[-1]
+    # NaN compares False: not converged. −1: converged throughout the segment.
+    last = lambda ok: xp.max(xp.where(ok, -1, xp.arange(k)), -1)
+    return {
+        "points": {f: seg[f][..., ::stride] for f in POINT_FIELDS},
+        # max and min propagate NaN: a non-finite trial's peak reads NaN.
+        "peak_force": xp.max(seg["force_peak"], -1),
+        "peak_qdot": xp.max(seg["qdot_peak"], -1),
+        "min_margin": xp.min(seg["limit_margin"], -1),
+        "last_bad": {q: last(seg[q] < b) for q, b in below.items()},
+    }
+
+
+def point_stride(n_samples: int, record_hz: float, report_index: int, segment: int,
+                 store_every: int) -> int:  # fmt: skip
+    """The stride a segment's points may be kept at (`summarize_segment`): ``store_every``
+    if every sample the reductions read (report, final, coverage, series) and every
+    segment's first sample lie on it, else 1 (every sample)."""
+    if store_every <= 1:
+        return 1
+    need = [segment, report_index, n_samples - 1, *coverage_indices(record_hz, n_samples).values()]
+    return store_every if all(j % store_every == 0 for j in need) else 1
+
+
+@dataclass(frozen=True)
+class SegmentReduce:
+    """`summarize_segment` on the device for one trial's segment trace (a
+    `runner.Segmented` ``reduce``): brings back the points and extremes, not
+    the whole trace (a tenth of it at the study's ``store_every``). The same
+    for every scenario, so that one program serves them all."""
+
+    stride: int = 1
+
+    def __call__(self, trace) -> dict:
+        import jax.numpy as jnp
+
+        return summarize_segment({f: getattr(trace, f) for f in FIELDS}, self.stride, jnp)
+
+    def floats(self, k: int) -> int:
+        """Numbers brought back per trial for a segment of ``k`` samples."""
+        return len(POINT_FIELDS) * -(-k // self.stride) + 6
+
+
 class TrialReducer:
     """Per-trial reductions of a trace fed in time segments (host side, NumPy).
 
@@ -79,44 +147,49 @@ class TrialReducer:
         }
         self.last_bad = np.full(n, -1, np.int64)
         self.series: dict[str, list] = {q: [] for q in SERIES}
-        self.coverage_at = {
-            at: int(round(at * record_hz))
-            for at in COVERAGE_TIMES_S
-            if int(round(at * record_hz)) < n_samples
-        }
+        self.coverage_at = coverage_indices(record_hz, n_samples)
 
     def add(self, start: int, seg: dict[str, np.ndarray], finite: np.ndarray | None = None):
         """Take samples ``start … start + k − 1`` (each field of shape (n, k))."""
+        seg = {f: np.asarray(seg[f]) for f in FIELDS}
+        k = seg["theta_t"].shape[1]
+        self.add_summary(start, k, summarize_segment(seg), finite)
+
+    def add_summary(self, start: int, k: int, summary: dict, finite=None, stride: int = 1):
+        """Take samples ``start … start + k − 1`` as `summarize_segment` (or `SegmentReduce`)
+        gave them, their points kept at ``stride``."""
         o = self.out
-        k = np.asarray(seg["theta_t"]).shape[1]
+        points = {f: np.asarray(v) for f, v in summary["points"].items()}
+
+        def at(q, j):  # field q at sample start + j of this segment
+            if j % stride:
+                raise ValueError(f"sample {start + j} is not among the points (stride {stride})")
+            return points[q][:, j // stride]
+
         if finite is not None:
             o["finite"] &= np.asarray(finite, bool)
-        # np.max propagates NaN: a non-finite trial's peak reads NaN.
-        o["peak_force"] = np.maximum(o["peak_force"], np.max(seg["force_peak"], 1))
-        o["peak_qdot"] = np.maximum(o["peak_qdot"], np.max(seg["qdot_peak"], 1))
-        o["min_margin"] = np.minimum(o["min_margin"], np.min(seg["limit_margin"], 1))
+        o["peak_force"] = np.maximum(o["peak_force"], summary["peak_force"])
+        o["peak_qdot"] = np.maximum(o["peak_qdot"], summary["peak_qdot"])
+        o["min_margin"] = np.minimum(o["min_margin"], summary["min_margin"])
         for q in (*ERRORS, "pc_error_perp"):
-            x = np.asarray(seg[q])
             if start == 0:
-                o[f"{q}_initial"] = x[:, 0].astype(np.float32)
+                o[f"{q}_initial"] = at(q, 0).astype(np.float32)
             if start <= self.report_index < start + k:
-                o[f"{q}_at_report"] = x[:, self.report_index - start].astype(np.float32)
+                o[f"{q}_at_report"] = at(q, self.report_index - start).astype(np.float32)
             if start + k == self.n_samples:
-                o[f"{q}_final"] = x[:, -1].astype(np.float32)
-        for at, j in self.coverage_at.items():
+                o[f"{q}_final"] = at(q, k - 1).astype(np.float32)
+        for t, j in self.coverage_at.items():
             if start <= j < start + k:
-                o.update(_inside(seg, j - start, at))
-        ok = np.asarray(seg["pc_error"]) < CONVERGED_PC  # NaN compares False: not converged
-        for q in self.angles:
-            ok &= np.asarray(seg[q]) < CONVERGED_THETA
-        bad = ~ok
-        any_bad = bad.any(1)
-        last = k - 1 - np.argmax(bad[:, ::-1], 1)
-        self.last_bad = np.where(any_bad, start + last, self.last_bad)
+                o.update(_inside({f: at(f, j - start)[:, None] for f in points}, 0, t))
+        lb = summary["last_bad"]  # the last sample where any criterion fails:
+        last = np.max([np.asarray(lb[q]) for q in ("pc_error", *self.angles)], 0).astype(np.int64)
+        self.last_bad = np.where(last >= 0, start + last, self.last_bad)
         if self.store_every:
             first = (-start) % self.store_every
+            if first % stride or self.store_every % stride:
+                raise ValueError(f"the series' samples are not among the points (stride {stride})")
             for q in SERIES:
-                self.series[q].append(np.asarray(seg[q])[:, first :: self.store_every])
+                self.series[q].append(points[q][:, first // stride :: self.store_every // stride])
 
     def result(self) -> dict[str, np.ndarray]:
         """Per-trial arrays: ``{q}_initial/_at_report/_final``, peaks, margin, convergence.

@@ -2,15 +2,17 @@
 
 A study runs N trials per scenario in fixed-shape chunks (`runner.run_chunked`),
 each chunk's horizon in segments (`runner.Segmented`) whose outputs are
-reduced on the host as they arrive (`stats.TrialReducer`): only per-trial
-numbers and a decimated series of the errors reach the disk, and only one
-chunk is in memory. ``DIR/settings.json`` records everything a trial's
-result depends on — the seed and the trial's index, and also the chunk and
-the segment length, because XLA compiles another program for another batch
-shape and may fuse and reduce in another order, which in float32 changes the
-last bits of a trajectory that a 30 000-step closed loop then carries. A
-resumed run reuses the recorded chunk, so its results are bit-identical to an
-uninterrupted run's; a rerun with other settings into the same DIR is refused.
+reduced as they arrive: on the device to each field's extremes and every
+``store_every``-th sample (`stats.SegmentReduce`), then on the host
+(`stats.TrialReducer`): only per-trial numbers and a decimated series of the
+errors reach the disk, and only one chunk is in memory. ``DIR/settings.json``
+records everything a trial's result depends on — the seed and the trial's
+index, and also the chunk and the segment length, because XLA compiles
+another program for another batch shape and may fuse and reduce in another
+order, which in float32 changes the last bits of a trajectory that a
+30 000-step closed loop then carries. A resumed run reuses the recorded chunk,
+so its results are bit-identical to an uninterrupted run's; a rerun with
+other settings into the same DIR is refused.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from jaxident import report, runner, stats, validation
 from jaxident.jsonfile import write_json
 from jaxident.physics import get_physics
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, ScenarioData, get_scenario
 from jaxident.trials import sample_trials
 from jaxident.types import Gains
 
@@ -220,7 +222,7 @@ def chunk_candidate(plant_name: str, n_trials: int) -> tuple[int, int]:
 
 
 def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_trials: int,
-               n_store: int, compiled=None):  # fmt: skip
+               n_store: int, compiled=None, data=None):  # fmt: skip
     """The largest chunk that fits in ``MEMORY_SAFETY`` of the free memory, up to the cap.
 
     XLA's memory analysis of the segment call compiled at the candidate
@@ -235,6 +237,7 @@ def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_tr
       n_store: numbers kept on the host per trial (series and reductions).
       compiled: that segment call already compiled at the candidate batch
         (`precompile`), or None to compile it here.
+      data: a `ScenarioData` of one trial, for a segmented rollout of mixed scenarios.
 
     Returns:
       (chunk, details for the log).
@@ -243,10 +246,11 @@ def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_tr
     n_dev = len(jax.devices())
     want, cap = chunk_candidate(plant_name, n_trials)
     if compiled is None:
-        device_bpt = seg.memory_bytes(gains, trial, want) / want
+        device_bpt = seg.memory_bytes(gains, trial, want, data) / want
     else:
         device_bpt = runner.planned_bytes(compiled) / want
-    host_bpt = 4 * (len(stats.FIELDS) * seg.segment + n_store)
+    per_segment = seg.reduce.floats(seg.segment) if seg.reduce else len(stats.FIELDS) * seg.segment
+    host_bpt = 4 * (per_segment + n_store)
     host = _host_available()
     if backend == "cpu":
         fit = MEMORY_SAFETY * host / (device_bpt + host_bpt)
@@ -268,9 +272,38 @@ def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_tr
     return chunk, {"bytes_per_trial": float(device_bpt), "fit": float(fit), "cap": cap}
 
 
-def _reduce(trace):
-    """What a segment brings back: the fields the reductions read."""
-    return {f: getattr(trace, f) for f in stats.FIELDS}
+def segment_reduce(settings: dict) -> stats.SegmentReduce:
+    """What a segment brings back (`stats.SegmentReduce`): the extremes and the samples
+    the reductions read, at the study's ``store_every`` where they all lie on it."""
+    n_rec, at = settings["samples"], report_index(settings)
+    stride = stats.point_stride(
+        n_rec, settings["record_hz"], at, settings["segment"], settings["store_every"]
+    )
+    return stats.SegmentReduce(stride)
+
+
+def segmented(plant, settings: dict) -> runner.Segmented:
+    """The study's segmented rollout (its segment, its `segment_reduce`).
+
+    The scenario is data (`ScenarioData`, one row a trial), not a static
+    argument, so that one program serves every scenario: a third of the
+    compilations (each 13–15 s for the analytic plant on an H100), for no
+    measurable cost a step (the static scenarios' steps took about as long
+    as each other, so little is compiled away).
+    """
+    return runner.Segmented(
+        plant, horizon_of(settings), settings["segment"], None, segment_reduce(settings)
+    )
+
+
+def scenario_data(scenario, n: int) -> ScenarioData:
+    """``scenario`` for each of ``n`` trials, as the study's segment calls take it."""
+    return ScenarioData.stack([scenario], [n])
+
+
+def report_index(settings: dict) -> int:
+    """The sample reported as "at the report time" (the last one if the horizon is shorter)."""
+    return min(round(settings["report_s"] * settings["record_hz"]), settings["samples"] - 1)
 
 
 def sampler(plant: Any, ranges, settings: dict, scenario):
@@ -301,7 +334,7 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
                   executables=None):  # fmt: skip
     """``compute(trials, n)`` for `runner.run_chunked`: the per-trial reductions of a chunk.
 
-    ``executables``: the scenario's calls from `precompile`, if any. ``clock``, a dict,
+    ``executables``: the calls from `precompile`, if any. ``clock``, a dict,
     accumulates ``compute_s`` (the whole call),
     ``segments_s`` (its loop over segments), ``device_wait_s`` (blocked on a
     segment's outputs) and ``host_reduce_s`` (reducing them).
@@ -309,14 +342,15 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
     clock = {} if clock is None else clock
     for key in ("compute_s", "segments_s", "device_wait_s", "host_reduce_s"):
         clock.setdefault(key, 0.0)
-    horizon = horizon_of(settings)
-    seg = runner.Segmented(plant, horizon, settings["segment"], scenario, reduce=_reduce)
+    seg = segmented(plant, settings)
+    reduce = seg.reduce
     seg.executables = executables or {}
     chunk = settings["chunk"]
     devices = jax.devices()
     mesh = runner.trial_mesh(devices) if len(devices) > 1 else None
+    data = scenario_data(scenario, chunk)
+    data = runner.shard_trials(data, mesh) if mesh is not None else data
     angles = tuple(q for q in stats.estimated(scenario) if q != "pc_error")
-    at = min(round(settings["report_s"] * settings["record_hz"]), seg.n_rec - 1)
 
     def compute(trials, n):
         t_in = time.perf_counter()
@@ -325,21 +359,23 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
         block = jax.tree_util.tree_map(lambda x: x[idx], trials)
         block = runner.shard_trials(block, mesh) if mesh is not None else block
         red = stats.TrialReducer(
-            n, seg.n_rec, settings["record_hz"], at, angles, settings["store_every"]
-        )
+            n, seg.n_rec, settings["record_hz"], report_index(settings), angles,
+            settings["store_every"],
+        )  # fmt: skip
 
         def consume(start, k, out, finite):  # in `stream`'s worker thread, in order
             t0 = time.perf_counter()
             out, finite = jax.device_get((out, finite))
             t1 = time.perf_counter()
-            red.add(start, {f: v[:n] for f, v in out.items()}, finite[:n])
+            out = jax.tree_util.tree_map(lambda v: v[:n], out)
+            red.add_summary(start, k, out, finite[:n], reduce.stride)
             clock["device_wait_s"] += t1 - t0
             clock["host_reduce_s"] += time.perf_counter() - t1
             if progress is not None:
                 progress.advance(n, k)
 
         t_seg = time.perf_counter()
-        seg.stream(gains, block, consume)
+        seg.stream(gains, block, consume, data)
         clock["segments_s"] += time.perf_counter() - t_seg
         res = red.result()
         res["reachable"] = _reachable(plant, trials)
@@ -355,33 +391,27 @@ def can_precompile() -> bool:
     return len(jax.devices()) == 1
 
 
-def precompile(plant, gains, scenarios, settings: dict, ranges, chunk: int, one=None) -> dict:
-    """Compile the reset and the segment calls of all ``scenarios`` at ``chunk`` at once.
+def precompile(plant, gains, settings: dict, ranges, chunk: int, one=None) -> dict:
+    """Compile the reset and the segment calls, one per segment length, at ``chunk``.
 
-    The scenario is static in a segment call, so each compiles its own
-    programs, one per segment length (13–15 s each for the analytic plant on
-    an H100, 1–2 min for MJX). Compiled in parallel threads
-    (`runner.compile_in_parallel`), the run calls these executables
-    (`runner.Segmented.executables`); with the persistent compilation cache
-    on, a later run loads them from it. Call only where `can_precompile`.
+    Compiled in parallel threads (`runner.compile_in_parallel`; 13–15 s each
+    for the analytic plant on an H100, 1–2 min for MJX), the run calls these
+    executables (`runner.Segmented.executables`) for every scenario
+    (`segmented`); with the persistent compilation cache on, a later run
+    loads them from it. Call only where `can_precompile`.
 
     ``one``: a trial (a batch of one) for the shapes, drawn if None.
 
     Returns:
-      ``{scenario name: {"init": reset, periods: segment call}}``, the ``Compiled``s.
+      ``{"init": reset, periods: segment call}``, the ``Compiled``s.
     """
-    horizon = horizon_of(settings)
-    one = sampler(plant, ranges, settings, scenarios[0])(0, 1) if one is None else one
-    jobs, lengths = [], {}
-    for sc in scenarios:
-        seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
-        reset, *calls = seg.precompile(gains, one, chunk)
-        jobs += calls if jobs else [reset, *calls]  # the reset is the same program for all
-        lengths[sc.name] = sorted(set(seg.lengths()))
+    sc = scenario_of(settings, settings["scenarios"][0])  # any: they are data
+    one = sampler(plant, ranges, settings, sc)(0, 1) if one is None else one
+    seg = segmented(plant, settings)
+    jobs = seg.precompile(gains, one, chunk, scenario_data(sc, 1))
     done, wall = runner.compile_in_parallel(jobs)
-    print(f"compiled {len(jobs)} calls for {len(scenarios)} scenario(s) in {wall:.1f} s")
-    reset, calls = done[0], iter(done[1:])
-    return {name: {"init": reset, **{k: next(calls) for k in ks}} for name, ks in lengths.items()}
+    print(f"compiled {len(jobs)} calls in {wall:.1f} s")
+    return dict(zip(["init", *sorted(set(seg.lengths()))], done, strict=True))
 
 
 def _chunk_dir(out: Path, name: str) -> Path:
@@ -419,17 +449,18 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     precompiled_at, executables = None, {}  # the chunk `precompile` compiled for, and what
     if settings["chunk"] is None:  # a new study: every scenario to run
         sc = scenarios[0]
-        seg = runner.Segmented(plant, horizon, settings["segment"], sc, reduce=_reduce)
+        seg = segmented(plant, settings)
         one = sampler(plant, ranges, settings, sc)(0, 1)
         n_store = len(stats.SERIES) * (settings["samples"] // settings["store_every"] + 1) + 48
         call = None
         if can_precompile():  # all calls at the candidate at once; one gives the analysis
             precompiled_at, _ = chunk_candidate(settings["plant"], settings["trials"])
-            executables = precompile(plant, gains, scenarios, settings, ranges, precompiled_at, one)
-            call = executables[sc.name][seg.segment]
+            executables = precompile(plant, gains, settings, ranges, precompiled_at, one)
+            call = executables[seg.segment]
         chunk, info = auto_chunk(
-            settings["plant"], seg, gains, one, settings["trials"], n_store, compiled=call
-        )
+            settings["plant"], seg, gains, one, settings["trials"], n_store, call,
+            scenario_data(sc, 1),
+        )  # fmt: skip
         settings = {**settings, "chunk": chunk}
         print(
             f"--chunk auto: {chunk} trials ({info['bytes_per_trial']:.3g} B a trial, "
@@ -451,7 +482,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     done = sum(done_of.values())
     todo = [sc for sc in scenarios if done_of[sc.name] < n]
     if todo and can_precompile() and precompiled_at != chunk:
-        executables = precompile(plant, gains, todo, settings, ranges, chunk)
+        executables = precompile(plant, gains, settings, ranges, chunk)
     tick = _phase(phases, "compile", tick)
     n_rec, per = horizon.layout(plant.dt)
     progress = None
@@ -460,9 +491,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     clock = {}
     try:
         for sc in scenarios:
-            compute, _ = chunk_compute(
-                plant, gains, sc, settings, progress, clock, executables.get(sc.name)
-            )
+            compute, _ = chunk_compute(plant, gains, sc, settings, progress, clock, executables)
             label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
             runner.run_chunked(
                 plant,

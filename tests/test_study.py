@@ -55,7 +55,7 @@ def test_precompiled_calls_are_the_programs_the_run_calls():
     same trials those executables give the bits of the segmented run's own calls
     (so the persistent cache they fill serves the run, `study.precompile`)."""
     sc, h, g = ji.get_scenario("rotational"), ji.Horizon(0.5), ji.paper_gains()
-    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
+    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=stats.SegmentReduce(10))
     assert seg.lengths() == [20, 20, 10]
     trials = ji.sample_trials(0, 4)
     (init, *calls), _ = runner.compile_in_parallel(seg.precompile(g, ji.sample_trials(0, 1), 4))
@@ -74,8 +74,9 @@ def test_precompiled_calls_are_the_programs_the_run_calls():
         seg.stream(g, trials, keep)
         assert [(s, k) for s, k, _ in got] == [(0, 20), (20, 20), (40, 10)]
         for (_, _, (out, finite)), (out_c, finite_c) in zip(got, outs, strict=True):
-            for f in out:
-                np.testing.assert_array_equal(out[f], out_c[f], err_msg=f)
+            leaves = jax.tree_util.tree_leaves_with_path(out)
+            for (path, a), b in zip(leaves, jax.tree_util.tree_leaves(out_c), strict=True):
+                np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(path))
             np.testing.assert_array_equal(finite, finite_c)
 
     def fail(s, k, out, fin):
@@ -133,6 +134,42 @@ def test_reducer_in_segments_matches_definitions():
         np.testing.assert_allclose(got[key], want, rtol=0, atol=1e-6, err_msg=key)
     assert np.isnan(got["converge_s"][3]) and got["converge_s"][4] == 0.0
     assert got["converge_s"][2] == pytest.approx(0.31)
+
+
+def test_device_reduction_at_a_stride_gives_the_host_reduction_bits():
+    """`SegmentReduce` on the device, points kept at the stride, then `add_summary`: the
+    bits of the host's reduction of the whole segments (NaN, a late excursion and the
+    coverage samples included)."""
+    import collections
+
+    rng = np.random.default_rng(1)
+    n, m, hz, at, every, k = 5, 41, 4.0, 24, 4, 8  # coverage at 5 s and 10 s: samples 20, 40
+    trace = {f: rng.uniform(0, 0.1, (n, m)).astype(np.float32) for f in stats.FIELDS}
+    trace["pc_error"] *= 0.15  # converged but for these:
+    trace["theta_k"] *= 0.4
+    trace["theta_k"][1, 33] = 0.3  # not converged at sample 33, off the stride
+    trace["force_peak"][2, 13] = np.nan
+    trace["pc_error"][3, 7] = np.nan
+    stride = stats.point_stride(m, hz, at, k, every)
+    assert stride == every and stats.point_stride(m, hz, at, 6, every) == 1
+    Seg = collections.namedtuple("Seg", stats.FIELDS)
+    reduce = jax.jit(jax.vmap(stats.SegmentReduce(stride)))
+    host, device = (stats.TrialReducer(n, m, hz, at, ("theta_k",), every) for _ in range(2))
+    for start in range(0, m, k):
+        part = {f: v[:, start : start + k] for f, v in trace.items()}
+        host.add(start, part)
+        got = jax.device_get(reduce(Seg(**part)))
+        assert got["points"]["theta_k"].shape[1] == -(-part["theta_k"].shape[1] // stride)
+        device.add_summary(start, part["theta_k"].shape[1], got, None, stride)
+    want, got = host.result(), device.result()
+    assert want.keys() == got.keys() and "inside_theta_k_10s" in got
+    for key in want:
+        np.testing.assert_array_equal(got[key], want[key], err_msg=key)
+    assert got["converge_s"][1] == 34 / hz and got["converge_s"][3] == 8 / hz
+    assert got["converge_s"][0] == 0.0 and np.isnan(got["peak_force"][2])
+    off = stats.summarize_segment({f: v[:, 2:10] for f, v in trace.items()}, stride)
+    with pytest.raises(ValueError, match="not among the points"):
+        device.add_summary(2, k, off, None, stride)  # a segment that starts off the stride
 
 
 def test_distribution_and_worst_trials():
@@ -277,14 +314,14 @@ def test_other_settings_are_refused_naming_them(tmp_path):
 @pytest.mark.slow  # compiles the memory analysis at two batch sizes
 def test_auto_chunk_from_memory_analysis_is_capped():
     sc, h = ji.get_scenario("rotational"), ji.Horizon(0.5)
-    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=study._reduce)
+    seg = runner.Segmented(_PLANT, h, 20, sc, reduce=stats.SegmentReduce())
     one = ji.sample_trials(0, 1)
     small, large = (
         seg.memory_bytes(ji.paper_gains(), one, 4),
         seg.memory_bytes(ji.paper_gains(), one, 8),
     )
-    # Four more trials cost at least their carry in and out and 20 samples of 7 fields.
-    assert large - small > 4 * 4 * len(stats.FIELDS) * 20
+    # Four more trials cost at least their carry in and out and what 20 samples bring back.
+    assert large - small > 4 * 4 * seg.reduce.floats(20)
     chunk, info = study.auto_chunk("analytic", seg, ji.paper_gains(), one, 6, 100)
     assert chunk == 6 and info["cap"] == 1024  # no more than the study's trials
     assert info["fit"] > 1e4  # a 2-core CPU with a few GB free: memory is not what binds
