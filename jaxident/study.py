@@ -392,7 +392,8 @@ def can_precompile() -> bool:
 
 
 def precompile(plant, gains, settings: dict, ranges, chunk: int, one=None) -> dict:
-    """Compile the reset and the segment calls, one per segment length, at ``chunk``.
+    """Compile the reset and the segment calls, one per segment length, at ``chunk``,
+    and the trial sampler at the first chunk's size.
 
     Compiled in parallel threads (`runner.compile_in_parallel`; 13–15 s each
     for the analytic plant on an H100, 1–2 min for MJX), the run calls these
@@ -406,12 +407,16 @@ def precompile(plant, gains, settings: dict, ranges, chunk: int, one=None) -> di
       ``{"init": reset, periods: segment call}``, the ``Compiled``s.
     """
     sc = scenario_of(settings, settings["scenarios"][0])  # any: they are data
-    one = sampler(plant, ranges, settings, sc)(0, 1) if one is None else one
+    sample = sampler(plant, ranges, settings, sc)
+    one = sample(0, 1) if one is None else one
     seg = segmented(plant, settings)
     jobs = seg.precompile(gains, one, chunk, scenario_data(sc, 1))
+    # And the sampler at the first chunk's size (4 s to compile, as long on a GPU host).
+    first = min(chunk, settings["trials"])
+    jobs.append(lambda: jax.block_until_ready(sample(0, first)))
     done, wall = runner.compile_in_parallel(jobs)
     print(f"compiled {len(jobs)} calls in {wall:.1f} s")
-    return dict(zip(["init", *sorted(set(seg.lengths()))], done, strict=True))
+    return dict(zip(["init", *sorted(set(seg.lengths()))], done[:-1], strict=True))
 
 
 def _chunk_dir(out: Path, name: str) -> Path:
