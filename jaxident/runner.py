@@ -197,9 +197,10 @@ def run_scenarios(
 
 
 def _batch_of(tree, batch: int):
-    """Shapes of ``batch`` copies of a batch of one (``jax.ShapeDtypeStruct`` leaves)."""
-    grow = lambda x: jax.ShapeDtypeStruct((batch, *np.shape(x)[1:]), np.asarray(x).dtype)
-    return jax.tree_util.tree_map(grow, jax.device_get(tree))
+    """Shapes of ``batch`` copies of a batch of one (arrays or ``jax.ShapeDtypeStruct``
+    leaves; returns ``ShapeDtypeStruct`` leaves)."""
+    grow = lambda x: jax.ShapeDtypeStruct((batch, *x.shape[1:]), x.dtype)
+    return jax.tree_util.tree_map(grow, tree)
 
 
 class Segmented:
@@ -318,7 +319,7 @@ class Segmented:
         """Device memory of one segment call at ``batch`` trials, from XLA's memory analysis.
 
         Lowers and compiles the segment call for ``batch`` copies of the
-        shapes of ``trial`` (a batch of one; nothing runs) and adds the
+        shapes of ``trial`` (a batch of one, or its shapes; nothing runs) and adds the
         arguments, twice the outputs and the temporaries of
         ``memory_analysis()`` (`stream` keeps one segment's outputs while
         the next runs). With the

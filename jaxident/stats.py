@@ -146,7 +146,9 @@ class TrialReducer:
             "min_margin": np.full(n, np.inf, np.float32),
         }
         self.last_bad = np.full(n, -1, np.int64)
-        self.series: dict[str, list] = {q: [] for q in SERIES}
+        # Samples 0, store_every, 2·store_every, … of each series, filled as they arrive.
+        n_kept = (n_samples - 1) // store_every + 1 if store_every else 0
+        self.series = {q: np.full((n, n_kept), np.nan, np.float32) for q in SERIES}
         self.coverage_at = coverage_indices(record_hz, n_samples)
 
     def add(self, start: int, seg: dict[str, np.ndarray], finite: np.ndarray | None = None):
@@ -188,8 +190,10 @@ class TrialReducer:
             first = (-start) % self.store_every
             if first % stride or self.store_every % stride:
                 raise ValueError(f"the series' samples are not among the points (stride {stride})")
+            slot = (start + first) // self.store_every
             for q in SERIES:
-                self.series[q].append(points[q][:, first // stride :: self.store_every // stride])
+                x = points[q][:, first // stride :: self.store_every // stride]
+                self.series[q][:, slot : slot + x.shape[1]] = x
 
     def result(self) -> dict[str, np.ndarray]:
         """Per-trial arrays: ``{q}_initial/_at_report/_final``, peaks, margin, convergence.
@@ -203,8 +207,7 @@ class TrialReducer:
             np.float32
         )
         if self.store_every:
-            for q in SERIES:
-                o[f"series_{q}"] = np.concatenate(self.series[q], 1).astype(np.float32)
+            o.update({f"series_{q}": x for q, x in self.series.items()})
         return o
 
 

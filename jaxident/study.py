@@ -17,8 +17,10 @@ other settings into the same DIR is refused.
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -232,7 +234,7 @@ def auto_chunk(plant_name: str, seg: runner.Segmented, gains: Gains, trial, n_tr
 
     Args:
       seg: the segmented rollout the study runs.
-      trial: one trial (a batch of one), for the shapes.
+      trial: one trial (a batch of one) or its shapes (`trial_shapes`).
       n_trials: the study's trials per scenario.
       n_store: numbers kept on the host per trial (series and reductions).
       compiled: that segment call already compiled at the candidate batch
@@ -310,19 +312,24 @@ def sampler(plant: Any, ranges, settings: dict, scenario):
     """``sample(start, n)``: a scenario's trials ``start … start + n − 1``, validated."""
 
     def sample(start: int, n: int):
-        trials = sample_trials(
-            settings["seed"],
-            n,
-            ranges,
-            settings["initial_error"],
-            estimate_t=scenario.translate,
-            estimate_k=scenario.rotate,
-            start=start,
-        )
+        trials = _draw(ranges, settings, scenario, start, n)
         validation.check_trials(trials)
         return trials
 
     return sample
+
+
+def trial_shapes(ranges, settings: dict, scenario):
+    """The shapes of one trial (``jax.ShapeDtypeStruct`` leaves), traced but not
+    compiled (compiling the sampler for a batch of one takes 6 s on a GPU host)."""
+    return jax.eval_shape(lambda: _draw(ranges, settings, scenario, 0, 1))
+
+
+def _draw(ranges, settings: dict, scenario, start: int, n: int):
+    return sample_trials(
+        settings["seed"], n, ranges, settings["initial_error"],
+        estimate_t=scenario.translate, estimate_k=scenario.rotate, start=start,
+    )  # fmt: skip
 
 
 def _reachable(plant: Any, trials) -> np.ndarray:
@@ -401,14 +408,14 @@ def precompile(plant, gains, settings: dict, ranges, chunk: int, one=None) -> di
     (`segmented`); with the persistent compilation cache on, a later run
     loads them from it. Call only where `can_precompile`.
 
-    ``one``: a trial (a batch of one) for the shapes, drawn if None.
+    ``one``: a trial (a batch of one) or its shapes (`trial_shapes`, the default).
 
     Returns:
       ``{"init": reset, periods: segment call}``, the ``Compiled``s.
     """
     sc = scenario_of(settings, settings["scenarios"][0])  # any: they are data
     sample = sampler(plant, ranges, settings, sc)
-    one = sample(0, 1) if one is None else one
+    one = trial_shapes(ranges, settings, sc) if one is None else one
     seg = segmented(plant, settings)
     jobs = seg.precompile(gains, one, chunk, scenario_data(sc, 1))
     # And the sampler at the first chunk's size (4 s to compile, as long on a GPU host).
@@ -452,10 +459,12 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     horizon = horizon_of(settings)
     scenarios = [scenario_of(settings, n) for n in settings["scenarios"]]
     precompiled_at, executables = None, {}  # the chunk `precompile` compiled for, and what
+    # The figures' module takes 0.5–2 s to import: in a thread, while XLA compiles.
+    threading.Thread(target=importlib.import_module, args=("matplotlib.figure",)).start()
     if settings["chunk"] is None:  # a new study: every scenario to run
         sc = scenarios[0]
         seg = segmented(plant, settings)
-        one = sampler(plant, ranges, settings, sc)(0, 1)
+        one = trial_shapes(ranges, settings, sc)
         n_store = len(stats.SERIES) * (settings["samples"] // settings["store_every"] + 1) + 48
         call = None
         if can_precompile():  # all calls at the candidate at once; one gives the analysis
@@ -601,19 +610,12 @@ def plot_study_bands(out: Path, name: str, settings: dict) -> None:
     keep = flags["finite"] & flags["reachable"]
     qs = stats.estimated(sc)
     # The errors' series and their bounds' (absent in a study from before §2.9),
-    # the bulk of a study's data; their percentiles in threads (NumPy's
-    # partition releases the GIL), half a second each at 65 536 trials.
+    # the bulk of a study's data.
     names = [f"series_{x}" for q in qs for x in (q, stats.BOUND_OF[q])]
     loaded = load_results(out, name, keys=names).items()
     series = {k: v if keep.all() else v[keep] for k, v in loaded}
     bands = int(keep.sum()) > report.BAND_ABOVE
-    pct = {}
-    if bands:
-        with ThreadPoolExecutor(max_workers=len(series)) as pool:
-            done = pool.map(
-                lambda v: report.percentiles(v, report.BAND_PERCENTILES), series.values()
-            )
-            pct = dict(zip(series, done, strict=True))
+    pct = _band_percentiles(series) if bands else {}
     fig, axes = plt.subplots(len(qs), 1, figsize=(6, 2.2 * len(qs)), sharex=True, squeeze=False)
     for ax, q in zip(axes[:, 0], qs, strict=True):
         y = series[f"series_{q}"]
@@ -634,6 +636,24 @@ def plot_study_bands(out: Path, name: str, settings: dict) -> None:
     fig.tight_layout()
     fig.savefig(out / f"{name}_bands.png", dpi=120)
     plt.close(fig)
+
+
+def _band_percentiles(series: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """`report.BAND_PERCENTILES` of each (trials × samples) series over the trials.
+
+    On an accelerator, sorting there takes milliseconds (on a GPU host's cores
+    NumPy took about a second a scenario at 65 536 trials); on a CPU, in
+    threads (NumPy's partition releases the GIL). The same order statistics,
+    interpolated in float32 on the device: a figure's values, not a table's.
+    """
+    if _backend() == "cpu":
+        pct = lambda v: report.percentiles(v, report.BAND_PERCENTILES)
+        with ThreadPoolExecutor(max_workers=max(1, len(series))) as pool:
+            return dict(zip(series, pool.map(pct, series.values()), strict=True))
+    import jax.numpy as jnp
+
+    qs = jnp.asarray(report.BAND_PERCENTILES, jnp.float32)
+    return {k: np.asarray(jnp.nanpercentile(jnp.asarray(v), qs, axis=0)) for k, v in series.items()}
 
 
 def _row(d: dict | None) -> str:

@@ -26,6 +26,8 @@ _PLANT = AnalyticPlant()
 # 1000 steps (as tests/test_runner.py's MIXED_ATOL for another batch shape).
 REPLAY_ATOL = 1e-5  # rad, m
 REPLAY_FORCE_ATOL = 2e-3  # N: the stiff constraint springs turn 1e-7 m into 5e-4 N
+# The band figures' percentiles interpolated in float32 on a device vs NumPy's.
+PERCENTILE_RTOL = 1e-6
 
 
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
@@ -170,6 +172,21 @@ def test_device_reduction_at_a_stride_gives_the_host_reduction_bits():
     off = stats.summarize_segment({f: v[:, 2:10] for f, v in trace.items()}, stride)
     with pytest.raises(ValueError, match="not among the points"):
         device.add_summary(2, k, off, None, stride)  # a segment that starts off the stride
+
+
+def test_band_percentiles_on_an_accelerator_are_numpys(monkeypatch):
+    """The band figures' percentiles: in NumPy threads on a CPU, on the device
+    elsewhere (here forced onto the CPU's JAX), the same values to float32 rounding."""
+    rng = np.random.default_rng(2)
+    series = {"a": rng.lognormal(size=(501, 7)).astype(np.float32)}
+    series["b"] = series["a"].copy()
+    series["b"][3, 2] = np.nan
+    want = {k: np.nanpercentile(v, report.BAND_PERCENTILES, axis=0) for k, v in series.items()}
+    for backend in ("cpu", "gpu"):
+        monkeypatch.setattr(study, "_backend", lambda b=backend: b)
+        got = study._band_percentiles(series)
+        for k in series:
+            np.testing.assert_allclose(got[k], want[k], rtol=PERCENTILE_RTOL, err_msg=backend + k)
 
 
 def test_distribution_and_worst_trials():
