@@ -289,9 +289,10 @@ def segmented(plant, settings: dict) -> runner.Segmented:
 
     The scenario is data (`ScenarioData`, one row a trial), not a static
     argument, so that one program serves every scenario: a third of the
-    compilations (each 13–15 s for the analytic plant on an H100), for no
-    measurable cost a step (the static scenarios' steps took about as long
-    as each other, so little is compiled away).
+    compilations (each 13–15 s for the analytic plant on an H100). A step
+    computes both adaptive laws and selects: on an H100 the scenarios ran
+    no slower than with their own programs, on the 2-core CPU 14 % slower
+    (benchmarks/README.md).
     """
     return runner.Segmented(
         plant, horizon_of(settings), settings["segment"], None, segment_reduce(settings)
