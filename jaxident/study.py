@@ -390,7 +390,7 @@ def chunk_compute(plant, gains, scenario, settings: dict, progress=None, clock=N
         clock["compute_s"] += time.perf_counter() - t_in
         return res
 
-    return compute, seg
+    return compute
 
 
 def can_precompile() -> bool:
@@ -506,7 +506,7 @@ def run(out, settings: dict, plant, ranges, progress_factory=None, phases=None) 
     clock = {}
     try:
         for sc in scenarios:
-            compute, _ = chunk_compute(plant, gains, sc, settings, progress, clock, executables)
+            compute = chunk_compute(plant, gains, sc, settings, progress, clock, executables)
             label = lambda d, _n, name=sc.name: progress.chunk_done(name) if progress else None
             runner.run_chunked(
                 plant,
