@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from jaxident import adaptive, ects, kalman, uncertainty
+from jaxident import adaptive, ects, kalman, kinematics, uncertainty
 from jaxident.geometry import safe_norm, smoothstep, unit
 from jaxident.scenarios import Scenario, axis_observation, both_dof, select
 from jaxident.smallmat import matmul as mm
@@ -78,6 +78,27 @@ def limit_stop_scale(qdot_ff: Array, q: Array, q_lo: Array, q_hi: Array, width) 
     w = jnp.where(on, width, 1.0)
     s = smoothstep((margin - LIMIT_STOP_MARGIN) / (w - LIMIT_STOP_MARGIN))
     return jnp.where(on, jnp.min(jnp.where(finite & toward, s, 1.0)), 1.0)
+
+
+# Below this reference speed (m/s or rad/s) the tracking weight is 0: the law's
+# speed is nil there anyway, and the ratio's gradient stays finite.
+TRACKING_MIN_SPEED = 1e-6
+
+
+def tracking_weight(measured: Array, commanded: Array, power) -> Array:
+    """Weight max(0, 1 − |1 − measured/commanded|)**power on an adaptive law's
+    speed (§2.10): 1 while the joint moves at the commanded speed, 0 while it
+    sticks (no motion), lurches (twice the command) or runs backwards.
+
+    ``power`` ≥ 1; a power ≤ 0 gives 1 (the paper's law). NaN-safe: a reference
+    below `TRACKING_MIN_SPEED` gives 0 with a zero gradient.
+    """
+    p = jnp.asarray(power, measured.dtype)
+    on = p > 0
+    moving = jnp.abs(commanded) > TRACKING_MIN_SPEED
+    ratio = jnp.where(moving, measured / jnp.where(moving, commanded, 1.0), 0.0)
+    w = jnp.clip(1.0 - jnp.abs(1.0 - ratio), 0.0, 1.0)
+    return jnp.where(on, w ** jnp.where(on, p, 1.0), 1.0)
 
 
 def step(
@@ -170,7 +191,6 @@ def step(
         phase, w_phase = phase * scale, w_phase * scale
     v_d = scenario.v_amp * phase
     w_d = scenario.w_amp * w_phase
-
     # Surface-sensor wrench in {h_e2}; the torque explained by (9) at the
     # current joint estimate is removed (docs/ALGORITHM.md §2.4).
     R2T = meas.R2.T
@@ -188,12 +208,23 @@ def step(
     v_ref = adaptive.reference(t_hat, v_d, v_f)
     w_ref = adaptive.reference(k_hat, w_d, w_tau)
 
+    # The speeds the adaptive laws (16), (18) read: the paper's v_d, ω_d, or
+    # weighted by how well the joint executes the reference (§2.10).
+    v_law, w_law = v_d, w_d
+    if scenario.tracking_power is not None:  # static None: the paper's laws
+        v_m = mm(
+            R2T, kinematics.sliding_velocity(p_hat - meas.p1, p_hat - meas.p2, meas.v1, meas.v2)
+        )
+        w_m = mm(R2T, kinematics.relative_angular_velocity(meas.v1, meas.v2))
+        v_law = v_d * tracking_weight(jnp.dot(t_hat, v_m), v_d, scenario.tracking_power)
+        w_law = w_d * tracking_weight(jnp.dot(k_hat, w_m), w_d, scenario.tracking_power)
+
     # Adaptive laws (16), (18) and the integrators, for what is commanded.
     zero3 = jnp.zeros(3, f_e2.dtype)
     new_t, int_f, v_s = select(
         scenario.translate,
         lambda: (
-            adaptive.adapt(t_hat, v_d, v_f, gains.gamma_t, dt),
+            adaptive.adapt(t_hat, v_law, v_f, gains.gamma_t, dt),
             adaptive.integrate(state.int_f_e2, t_hat, f_err, dt),
             mm(meas.R2, v_ref),
         ),
@@ -211,7 +242,7 @@ def step(
     new_k, int_tau, w_r = select(
         scenario.rotate,
         lambda: (
-            adaptive.adapt(k_hat, w_d, w_tau, gains.gamma_k, dt),
+            adaptive.adapt(k_hat, w_law, w_tau, gains.gamma_k, dt),
             adaptive.integrate(state.int_tau_e2, k_hat, tau_err, dt),
             mm(meas.R2, w_ref),
         ),

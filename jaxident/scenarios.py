@@ -55,6 +55,12 @@ class Scenario:
         `OBSERVATIONS`): ``"paper"`` (default), all three rows of (12);
         ``"robust"``, only the torque about k̂, which a hinge cannot transmit
         (docs/ALGORITHM.md §2.8).
+      tracking_power: if set (the ``"tracking"`` loop: 2), the adaptive laws
+        (16), (18) weight their speed v_d (ω_d) by how closely the joint
+        executes it, ``max(0, 1 − |1 − s_m/s_d|)**power`` with s_m the measured
+        speed along t̂ (about k̂): the laws' premise is a motion executed as
+        commanded, which a joint that sticks under friction, or lurches free,
+        breaks (docs/ALGORITHM.md §2.10). None (default): the paper's laws.
     """
 
     name: str
@@ -72,6 +78,7 @@ class Scenario:
     loop: str = "safe"
     observation: str = "paper"
     limit_stop: float | None = None
+    tracking_power: float | None = None
 
     def with_limit_stop(self, width: float | None) -> Scenario:
         """This scenario with the joint-limit slow-down of ``width`` (None: off)."""
@@ -103,10 +110,38 @@ class Scenario:
 # at twice the frequency of v_d (ALGORITHM.md §2.7), so that the disturbance
 # (19) does not bias t̂; one-DOF runs are the paper's there. "robust": safe,
 # plus the force loop (15) in rotation-only runs (bounded contact force).
+# "tracking": robust, plus adaptive laws that read the feedback only while the
+# joint moves as commanded (ALGORITHM.md §2.10): a joint that sticks under
+# Coulomb friction, or lurches free, tells nothing about its direction.
 LOOPS = {
-    "paper": dict(null_eps=1e-9, rotation_force_loop=False, limit_width=None, w_freq_ratio=1.0),
-    "safe": dict(null_eps=1e-4, rotation_force_loop=False, limit_width=0.1, w_freq_ratio=2.0),
-    "robust": dict(null_eps=1e-4, rotation_force_loop=True, limit_width=0.1, w_freq_ratio=2.0),
+    "paper": dict(
+        null_eps=1e-9,
+        rotation_force_loop=False,
+        limit_width=None,
+        w_freq_ratio=1.0,
+        tracking_power=None,
+    ),
+    "safe": dict(
+        null_eps=1e-4,
+        rotation_force_loop=False,
+        limit_width=0.1,
+        w_freq_ratio=2.0,
+        tracking_power=None,
+    ),
+    "robust": dict(
+        null_eps=1e-4,
+        rotation_force_loop=True,
+        limit_width=0.1,
+        w_freq_ratio=2.0,
+        tracking_power=None,
+    ),
+    "tracking": dict(
+        null_eps=1e-4,
+        rotation_force_loop=True,
+        limit_width=0.1,
+        w_freq_ratio=2.0,
+        tracking_power=2.0,
+    ),
 }
 DEFAULT_LOOP = "safe"
 
@@ -159,6 +194,8 @@ class ScenarioData(NamedTuple):
     # bool: observation "robust"; None where no trial uses it, so that a batch of
     # the paper's model compiles exactly the paper's filter (no leaves: vmap skips it).
     axis_observation: jax.Array | None
+    # the adaptive laws' tracking weight's power, 0 where off; None where no trial uses it
+    tracking_power: jax.Array | None = None
 
     @staticmethod
     def stack(
@@ -188,6 +225,9 @@ class ScenarioData(NamedTuple):
             ),
             axis_observation=_flags_or_none(
                 np.repeat([sc.observation == "robust" for sc in scenarios], counts)
+            ),
+            tracking_power=_widths_or_none(
+                np.repeat([sc.tracking_power or 0.0 for sc in scenarios], counts), dtype
             ),
         )
 

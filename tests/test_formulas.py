@@ -393,9 +393,10 @@ _STEP_SCENARIOS = [
 ]
 
 
-# (loop, max_force): the paper's loop, the default, and robust with a force limit
-# low enough to act on the random forces of _random_step_inputs (~2–6 N).
-_LOOPS = [("paper", None), ("safe", None), ("robust", 5.0)]
+# (loop, max_force): the paper's loop, the default, robust with a force limit
+# low enough to act on the random forces of _random_step_inputs (~2–6 N), and
+# the laws weighted by how the joint tracks them (§2.10).
+_LOOPS = [("paper", None), ("safe", None), ("robust", 5.0), ("tracking", None)]
 
 
 def _concat(trees):
@@ -435,6 +436,27 @@ _STEP_GAINS = lambda: paper_gains(jnp.float64)._replace(null_gain=jnp.asarray(0.
 _STEP_DT = 1e-3
 
 
+def test_tracking_weight_formula_and_gradient():
+    """§2.10's weight against the reference on every piece (stuck, slow, as commanded,
+    lurching, backwards, no reference), and a finite gradient at each kink."""
+    cmd = np.array([0.01, 0.01, 0.01, 0.01, 0.01, 0.01, -0.01, 0.0, 1e-7, -0.02])
+    meas = np.array([0.0, 0.004, 0.01, 0.015, 0.02, -0.003, -0.005, 0.01, 1e-7, -0.01])
+    for power in (1.0, 2.0):
+        got = controller.tracking_weight(jnp.asarray(meas), jnp.asarray(cmd), power)
+        _close(got, nr.tracking_weight(meas, cmd, power), _TOL_LINALG, f"power {power}")
+        want = np.array([0, 0.4, 1, 0.5, 0, 0, 0.5, 0, 0, 0.5]) ** power
+        _close(got, want, _TOL_LINALG, f"power {power}: the pieces")
+    assert np.all(
+        np.asarray(controller.tracking_weight(jnp.asarray(meas), jnp.asarray(cmd), 0.0)) == 1
+    )
+    grad = jax.vmap(jax.grad(lambda m, c: controller.tracking_weight(m, c, 2.0), argnums=(0, 1)))
+    for g in grad(jnp.asarray(meas), jnp.asarray(cmd)):
+        assert np.all(np.isfinite(np.asarray(g)))
+    # v_d · weight, the law's speed, at v_d = 0 (t = 0 of every run)
+    speed = jax.grad(lambda c: c * controller.tracking_weight(jnp.asarray(0.01), c, 2.0))
+    assert np.isfinite(float(speed(jnp.asarray(0.0))))
+
+
 @pytest.mark.parametrize("n_sensors", [1, 2])
 @pytest.mark.parametrize("scenario", _STEP_SCENARIOS, ids=lambda s: s.name)
 def test_controller_step(scenario, n_sensors):
@@ -454,7 +476,7 @@ def test_controller_step(scenario, n_sensors):
 def test_controller_step_with_every_loop_as_data(n_sensors):
     """Every scenario × loop in one batch, the flags as per-trial data (`ScenarioData`).
 
-    One compilation instead of nine; `tests/test_loops.py` checks the data path
+    One compilation instead of twelve; `tests/test_loops.py` checks the data path
     against the static one step by step.
     """
     cases = [(sc.with_loop(*loop), loop) for sc in _STEP_SCENARIOS for loop in _LOOPS]

@@ -194,7 +194,9 @@ def test_with_loop_checks_its_arguments():
     assert sc == sc.with_loop("safe")  # the default scenarios are the safe loop
 
 
-@pytest.mark.parametrize("loop", [("paper", None), ("safe", None), ("robust", 4.0)])
+@pytest.mark.parametrize(
+    "loop", [("paper", None), ("safe", None), ("robust", 4.0), ("tracking", None)]
+)
 def test_loop_flags_as_data_match_static_flags(loop):
     """One control step with the flags as per-trial data (mixed batches) equals the static one."""
     plant, gains = AnalyticPlant(), ji.paper_gains()

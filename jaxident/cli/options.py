@@ -91,7 +91,7 @@ def robot_file(path: Path | None, option: str = "--robot") -> Path | None:
 
 
 def add_loop(p: argparse.ArgumentParser) -> None:
-    """``--loop {paper,safe,robust}`` and ``--max-force N`` (docs/ALGORITHM.md §2.5–2.6)."""
+    """``--loop {paper,safe,robust,tracking}`` and ``--max-force N`` (ALGORITHM.md §2.5–2.6)."""
     from jaxident.scenarios import DEFAULT_LOOP, LOOPS
 
     # (The help names no preset's loop: reading the preset files here would
@@ -102,7 +102,8 @@ def add_loop(p: argparse.ArgumentParser) -> None:
         default=None,
         help="controller loop variant (default: the one the gains' preset file names, "
         f"else '{DEFAULT_LOOP}'; docs/TUNING.md; 'paper' is the paper's ECTS step, 'robust' "
-        "also regulates the force in rotation-only runs)",
+        "also regulates the force in rotation-only runs, 'tracking' also adapts t̂, k̂ only "
+        "while the joint moves as commanded)",
     )
     p.add_argument(
         "--max-force",

@@ -544,6 +544,15 @@ def backlash(delta, beta, width):
 # ----------------------------------------------------------------------------
 
 
+def tracking_weight(measured, commanded, power):
+    """max(0, 1 − |1 − measured/commanded|)**power (ALGORITHM.md §2.10); 0 where
+    the reference is below 1e-6."""
+    measured, commanded = np.broadcast_arrays(_f64(measured), _f64(commanded))
+    moving = np.abs(commanded) > 1e-6  # controller.TRACKING_MIN_SPEED
+    ratio = np.divide(measured, commanded, out=np.zeros_like(measured), where=moving)
+    return np.clip(1.0 - np.abs(1.0 - ratio), 0.0, 1.0) ** float(power)
+
+
 def controller_init(meas, t_hat0_e2, k_hat0_e2):
     """Initial controller state: p̂ = p2, P = I₃, integrals 0, time 0 (Sec. V).
 
@@ -579,7 +588,8 @@ def controller_step(gains, state, meas, scenario, dt):
             ``w_amp``, ``freq_hz``; optional loop flags (ALGORITHM.md §2.5–2.6,
             absent: the paper's loop) ``null_eps``, ``limit_width`` (None: no
             weights), ``rotation_force_loop``, ``max_force`` (None: no limit),
-            ``w_freq_ratio`` (absent: 1), ``observation`` (absent: "paper").
+            ``w_freq_ratio`` (absent: 1), ``observation`` (absent: "paper"),
+            ``tracking_power`` (absent or None: the paper's laws).
         dt: control period [s].
 
     Returns:
@@ -644,12 +654,23 @@ def controller_step(gains, state, meas, scenario, dt):
     w_tau = _s(g["alpha_tau"]) * tau_tilde + _s(g["beta_tau"]) * int_tau
     w_ref = k_hat * _s(w_d) - _mv(Pk, w_tau)
 
+    # 5b. The laws' speeds: v_d, ω_d, or weighted by how closely the joint
+    # executes them (loop "tracking", §2.10).
+    v_law, w_law = v_d, w_d
+    power = scenario.get("tracking_power")
+    if power is not None:
+        v2 = m["v2"]
+        v_m = _mv(R2t, sliding_velocity(p_hat - p1, p_hat - p2, v1, v2))
+        w_m = _mv(R2t, relative_angular_velocity(v1, v2))
+        v_law = v_d * tracking_weight(np.sum(t_hat * v_m, axis=-1), v_d, power)
+        w_law = w_d * tracking_weight(np.sum(k_hat * w_m, axis=-1), w_d, power)
+
     # 6. Adaptive laws (16), (18) by explicit Euler + renormalisation; integrals.
     t_new, k_new = t_hat, k_hat
     if estimate_t:
-        t_new = unit(t_hat - dt * _s(g["gamma_t"] * v_d) * _mv(Pt, v_f))
+        t_new = unit(t_hat - dt * _s(g["gamma_t"] * v_law) * _mv(Pt, v_f))
     if estimate_k:
-        k_new = unit(k_hat - dt * _s(g["gamma_k"] * w_d) * _mv(Pk, w_tau))
+        k_new = unit(k_hat - dt * _s(g["gamma_k"] * w_law) * _mv(Pk, w_tau))
     force_loop = translate or bool(scenario.get("rotation_force_loop", False))
     if force_loop:
         int_f = int_f + dt * _mv(Pt, f_tilde)
