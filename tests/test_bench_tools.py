@@ -91,7 +91,7 @@ def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     argv += ["--scenarios", "rotational", "--gains", "tuned", "--physics", "wide"]
     assert soak.main([*argv, "--out", str(tmp_path / "a")]) == 0
     data = json.loads((tmp_path / "a" / "soak.json").read_text())
-    assert (data["gains"], data["loop"], data["physics"]) == ("tuned", "robust", "wide")
+    assert (data["gains"], data["loop"], data["physics"]) == ("tuned", "tracking", "wide")
     assert data["observation"] == "paper"  # the analytic plant's joint model
     table = data["scenarios"]["rotational"]
     assert table["n"] == 3 and table["non_finite_trials"] == []

@@ -54,9 +54,9 @@ def test_reproduce_reports_at_another_time(tmp_path, capsys):
     # The preset runs the loop its file names, and the summary says so.
     assert cli.main([*args, "--gains", "tuned", "--out", str(tmp_path / "t")]) == 0
     tuned = json.loads((tmp_path / "t" / "summary.json").read_text())
-    assert tuned["loop"] == "robust"
+    assert tuned["loop"] == "tracking"
     trace, _, _ = runner.run(
-        AnalyticPlant(), load_gains("tuned"), trials, sc.with_loop("robust"), ji.Horizon(1.0)
+        AnalyticPlant(), load_gains("tuned"), trials, sc.with_loop("tracking"), ji.Horizon(1.0)
     )
     np.testing.assert_allclose(
         tuned["scenarios"]["rotational"]["theta_k"]["at_25s"]["mean"],

@@ -117,16 +117,16 @@ def test_the_cli_refuses_a_preset_file_of_another_schema(tmp_path, capsys):
 
 def test_a_preset_runs_with_its_own_loop_unless_told_otherwise(tmp_path):
     """--gains tuned runs the loop the preset names; --loop wins; other gains: the default."""
-    assert gains_io.gains_loop("tuned") == "robust" == study.PRESET_LOOP
+    assert gains_io.gains_loop("tuned") == "tracking" == study.PRESET_LOOP
     assert gains_io.gains_loop("paper") is None and gains_io.gains_loop(None) is None
     plain = tmp_path / "tuned.json"  # what 'jaxident tune' writes: gains, no loop
     plain.write_text(json.dumps({"tuned": {"gamma_t": 7.0}}))
     assert gains_io.gains_loop(plain) is None
     copied = tmp_path / "preset.json"  # a preset file given by path keeps its loop
     copied.write_text(json.dumps(_data()))
-    assert gains_io.gains_loop(copied) == "robust"
-    assert gains_io.loop_for("tuned") == "robust" and gains_io.loop_for(plain) == DEFAULT_LOOP
-    assert options.resolve_loop(None, "tuned") == "robust"
+    assert gains_io.gains_loop(copied) == "tracking"
+    assert gains_io.loop_for("tuned") == "tracking" and gains_io.loop_for(plain) == DEFAULT_LOOP
+    assert options.resolve_loop(None, "tuned") == "tracking"
     assert options.resolve_loop("safe", "tuned") == "safe"
     assert options.resolve_loop(None, "paper") == DEFAULT_LOOP
     assert options.resolve_loop(None, str(plain)) == DEFAULT_LOOP

@@ -88,13 +88,17 @@ def stage_seeds(stages=TUNE_STAGES) -> set[int]:
 
 
 # The loop the preset is shipped for (its file's ``loop``; `jaxident.gains_io.gains_loop`):
-# "robust", which keeps the force loop (15) on in rotation-only runs. With the
-# default loop the tuned gains let the force of a rotation-only run grow
-# unchecked, and about one trial in 2 000 then turns unstable (seeds 424242 and
-# 7: θ_k or ‖p_c − p̂_c‖ ends above its start); with "robust" none does, θ_k is
-# halved and ‖p_c − p̂_c‖ 5 % larger (docs/TUNING.md). The scenarios that
-# translate run the same loop either way.
-PRESET_LOOP = "robust"
+# "tracking", i.e. "robust" (the force loop (15) kept on in rotation-only
+# runs) with adaptive laws that read only a motion the joint executes
+# (docs/ALGORITHM.md §2.10). With the default loop the tuned gains let the
+# force of a rotation-only run grow unchecked, and about one trial in 2 000
+# then turns unstable (seeds 424242 and 7: θ_k or ‖p_c − p̂_c‖ ends above its
+# start); with "robust" none does, θ_k is halved and ‖p_c − p̂_c‖ 5 % larger
+# (docs/TUNING.md). On a robot whose joint sticks under Coulomb friction the
+# tracking weights keep t̂ from being turned by what the stuck joint feeds
+# back (θ_t on the MJX plant, docs/TUNING.md); on the analytic plant, whose
+# arms execute the command, they change the held-out means by less than 1 %.
+PRESET_LOOP = "tracking"
 
 # The held-out evaluation: a seed that no tuning run with seed 0 draws from.
 HELDOUT = {

@@ -120,7 +120,7 @@ def main(argv=None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     horizon = Horizon(args.horizon, 10.0)
     gains, _ = load_preset(args.gains)
-    loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
+    loop = loop_for(args.gains)  # the preset's own loop ('tracking' for tuned)
     # The plant's observation model and joint-limit slow-down, as the commands run them.
     scenarios = [plant_scenario(args.plant, name, loop) for name in SCENARIOS]
     result = {

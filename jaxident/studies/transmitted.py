@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     gains, _ = load_preset(args.gains)
-    loop = loop_for(args.gains)  # the preset's own loop ('robust' for tuned)
+    loop = loop_for(args.gains)  # the preset's own loop ('tracking' for tuned)
     t0 = time.perf_counter()
     scenarios, wall = study(
         args.plant, gains, args.trials, args.seed, args.horizon, OFFSETS_M, args.sensors, loop=loop
