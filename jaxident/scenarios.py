@@ -113,6 +113,9 @@ class Scenario:
 # "tracking": robust, plus adaptive laws that read the feedback only while the
 # joint moves as commanded (ALGORITHM.md §2.10): a joint that sticks under
 # Coulomb friction, or lurches free, tells nothing about its direction.
+_ROBUST = dict(
+    null_eps=1e-4, rotation_force_loop=True, limit_width=0.1, w_freq_ratio=2.0, tracking_power=None
+)
 LOOPS = {
     "paper": dict(
         null_eps=1e-9,
@@ -121,27 +124,9 @@ LOOPS = {
         w_freq_ratio=1.0,
         tracking_power=None,
     ),
-    "safe": dict(
-        null_eps=1e-4,
-        rotation_force_loop=False,
-        limit_width=0.1,
-        w_freq_ratio=2.0,
-        tracking_power=None,
-    ),
-    "robust": dict(
-        null_eps=1e-4,
-        rotation_force_loop=True,
-        limit_width=0.1,
-        w_freq_ratio=2.0,
-        tracking_power=None,
-    ),
-    "tracking": dict(
-        null_eps=1e-4,
-        rotation_force_loop=True,
-        limit_width=0.1,
-        w_freq_ratio=2.0,
-        tracking_power=2.0,
-    ),
+    "safe": {**_ROBUST, "rotation_force_loop": False},
+    "robust": _ROBUST,
+    "tracking": {**_ROBUST, "tracking_power": 2.0},
 }
 DEFAULT_LOOP = "safe"
 
