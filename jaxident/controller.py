@@ -191,6 +191,7 @@ def step(
         phase, w_phase = phase * scale, w_phase * scale
     v_d = scenario.v_amp * phase
     w_d = scenario.w_amp * w_phase
+
     # Surface-sensor wrench in {h_e2}; the torque explained by (9) at the
     # current joint estimate is removed (docs/ALGORITHM.md §2.4).
     R2T = meas.R2.T
