@@ -7,6 +7,9 @@ errors (mean, p95, p99, max, p99/mean), the fraction of trials that end
 worse than they started, the non-finite and joint-limit trials, and the
 peak force and joint speed quantiles. Writes ``soak.json``, which also lists
 per error the `WORST` trials behind its tail (index in the draw, final value).
+A later run into the same ``--out`` with the same settings adds its scenarios
+to that file (one scenario per call keeps the others); a run with other
+settings is refused rather than overwrite it.
 
     python -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242
 """
@@ -14,6 +17,7 @@ per error the `WORST` trials behind its tail (index in the draw, final value).
 from __future__ import annotations
 
 import argparse
+import json
 import time
 from pathlib import Path
 
@@ -76,6 +80,25 @@ def tail_table(trace, finite, quantities) -> dict:
     return out
 
 
+def earlier_rows(path: Path, settings: dict, names: list[str]) -> dict:
+    """The scenarios an earlier run with the same settings wrote to ``path``, less
+    those about to be rerun: a run that adds a scenario keeps the others.
+
+    Raises:
+      SystemExit: if ``path`` holds a run with other settings (it would be lost).
+    """
+    if not path.exists():
+        return {}
+    earlier = json.loads(path.read_text())
+    differ = sorted(k for k, v in settings.items() if earlier.get(k) != v)
+    if differ:
+        raise SystemExit(
+            f"{path} holds a soak with other settings ({', '.join(differ)}): "
+            "pass another --out, or remove the file to replace it"
+        )
+    return {k: v for k, v in earlier.get("scenarios", {}).items() if k not in names}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--plant", choices=["analytic", "mjx"], default="mjx")
@@ -113,9 +136,23 @@ def main(argv=None) -> int:
     args.observation = args.observation or default_observation(args.plant)
     args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, args.loop)
     horizon = Horizon(args.horizon)
-    rows = {}
-    t_all = time.perf_counter()
     names = args.scenarios.split(",")
+    settings = dict(
+        plant=args.plant,
+        seed=args.seed,
+        trials=args.trials,
+        horizon_s=args.horizon,
+        initial_error=args.initial_error,
+        loop=args.loop,
+        mixed=args.mixed,
+        max_force=args.max_force,
+        limit_stop=args.limit_stop,
+        observation=args.observation,
+        physics=args.physics,
+        gains=str(args.gains) if args.gains else "paper",
+    )
+    rows = earlier_rows(args.out / "soak.json", settings, names)
+    t_all = time.perf_counter()
     batch = {}
     for name in names:
         sc = get_scenario(name).with_loop(args.loop, args.max_force)
@@ -171,23 +208,7 @@ def main(argv=None) -> int:
         )
         print(f"  peak force {table['peak_force']}  peak |q̇| {table['peak_qdot']}")
         write_json(
-            args.out / "soak.json",
-            dict(
-                environment=environment(),
-                plant=args.plant,
-                seed=args.seed,
-                trials=args.trials,
-                horizon_s=args.horizon,
-                initial_error=args.initial_error,
-                loop=args.loop,
-                mixed=args.mixed,
-                max_force=args.max_force,
-                limit_stop=args.limit_stop,
-                observation=args.observation,
-                physics=args.physics,
-                gains=str(args.gains) if args.gains else "paper",
-                scenarios=rows,
-            ),
+            args.out / "soak.json", dict(environment=environment(), **settings, scenarios=rows)
         )
     print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
     return 0

@@ -101,5 +101,15 @@ def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     assert sorted(i for i, _ in worst) == [0, 1, 2]
     assert [v for _, v in worst] == sorted((v for _, v in worst), reverse=True)
     assert worst[0][1] == table["theta_k"]["max"]
+    # A second call into the same --out adds its scenario and keeps the first's ...
+    more = [a if a != "rotational" else "translational" for a in argv]
+    assert soak.main([*more, "--out", str(tmp_path / "a")]) == 0
+    data = json.loads((tmp_path / "a" / "soak.json").read_text())
+    assert sorted(data["scenarios"]) == ["rotational", "translational"]
+    assert data["scenarios"]["rotational"] == table
+    # ... and one with other settings is refused before it runs, naming the fix.
+    with pytest.raises(SystemExit, match="other settings \\(loop\\).*another --out"):
+        soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "a")])
+    assert json.loads((tmp_path / "a" / "soak.json").read_text()) == data
     assert soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "b")]) == 0
     assert json.loads((tmp_path / "b" / "soak.json").read_text())["loop"] == "safe"
