@@ -16,7 +16,8 @@
 # model (`robust` on MJX, docs/ALGORITHM.md §2.8) and joint-limit slow-down (0.05 on MJX with the
 # safe and robust loops since 2026-12-20; `limits` names it explicitly, so its rows stay comparable
 # with the soak before that); soak.json records both. SCENARIOS=a,b narrows the
-# soak steps to those scenarios (to split a step over calls).
+# soak steps to those scenarios (to split a step over calls); OBS=paper runs them with the paper's
+# observation (12) instead of the plant's (docs/STUDIES.md §1.5, the simultaneous tails).
 set -euo pipefail
 step=${1:?step: soak, soak2, maxforce, soakp, limits, speed, heldout, sensors or coverage}
 out=${OUT:-results}/gpu-$step
@@ -33,13 +34,13 @@ case $step in
     # One scenario per call, each written to soak.json as it ends (a cut-off run keeps the rest).
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
       --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
-      --out "$out/seed424242" 2>&1 | tee "$out/soak.log" ;;
+      ${OBS:+--observation "$OBS"} --out "$out/seed424242${OBS:+-$OBS}" 2>&1 | tee "$out/soak.log" ;;
   soak2)
     # A scenario takes 140-220 s on an H200 (the step's latency, not the width, bounds it):
     # two fit in one call.
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 7 \
       --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
-      --out "$out/seed7" 2>&1 | tee "$out/soak7.log" ;;
+      ${OBS:+--observation "$OBS"} --out "$out/seed7${OBS:+-$OBS}" 2>&1 | tee "$out/soak7.log" ;;
   maxforce)
     python3 -m benchmarks.soak --plant mjx --trials 2048 --chunk 2048 --seed 424242 \
       --max-force 20 --scenarios "${SCENARIOS:-rotational}" \
@@ -47,7 +48,7 @@ case $step in
   soakp)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "${SEED:-424242}" \
       --gains tuned --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
-      --out "$out/preset${SEED:-424242}" 2>&1 | tee "$out/soakp.log" ;;
+      ${OBS:+--observation "$OBS"} --out "$out/preset${SEED:-424242}${OBS:+-$OBS}" 2>&1 | tee "$out/soakp${OBS:+-$OBS}.log" ;;
   limits)
     for gains in paper tuned; do
       python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
