@@ -152,6 +152,7 @@ def main(argv=None) -> int:
         gains=str(args.gains) if args.gains else "paper",
     )
     rows = earlier_rows(args.out / "soak.json", settings, names)
+    env = environment()  # also per scenario: a file that gathers calls says where each ran
     t_all = time.perf_counter()
     batch = {}
     for name in names:
@@ -188,7 +189,9 @@ def main(argv=None) -> int:
             table[k] = [int(keep[i]) for i in table[k]]
         for qn in QUANTITIES[name]:
             table[qn]["worst"] = [[int(keep[i]), v] for i, v in table[qn]["worst"]]
-        table.update(unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall)
+        table.update(
+            unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall, environment=env
+        )
         rows[name] = table
         print(f"\n{name}: {keep.size} trials ({(~ok).sum()} unreachable), {wall:.1f} s")
         print(
@@ -207,9 +210,7 @@ def main(argv=None) -> int:
             f"{table['min_limit_margin']:.4f}"
         )
         print(f"  peak force {table['peak_force']}  peak |q̇| {table['peak_qdot']}")
-        write_json(
-            args.out / "soak.json", dict(environment=environment(), **settings, scenarios=rows)
-        )
+        write_json(args.out / "soak.json", dict(environment=env, **settings, scenarios=rows))
     print(f"\ntotal {time.perf_counter() - t_all:.1f} s")
     return 0
 

@@ -107,6 +107,7 @@ def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     data = json.loads((tmp_path / "a" / "soak.json").read_text())
     assert sorted(data["scenarios"]) == ["rotational", "translational"]
     assert data["scenarios"]["rotational"] == table
+    assert data["scenarios"]["translational"]["environment"] == data["environment"]  # where it ran
     # ... and one with other settings is refused before it runs, naming the fix.
     with pytest.raises(SystemExit, match="other settings \\(loop\\).*another --out"):
         soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "a")])
