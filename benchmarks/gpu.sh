@@ -13,11 +13,13 @@
 #   bash benchmarks/gpu.sh sensors   # one vs two sensors on the MJX plant with the preset, 200 trials
 #   bash benchmarks/gpu.sh coverage  # the calibration of Σ and the bounds on the MJX plant, 200 trials
 # Results land in ${OUT:-results}/gpu-<step>/. Every step runs the plant's default observation
-# model (`robust` on MJX, docs/ALGORITHM.md §2.8) and joint-limit slow-down (0.05 on MJX with the
+# model for the gains' loop (on MJX `robust`, and `paper-in-rotation` with the preset's loop
+# `tracking` since 2026-12-23, docs/ALGORITHM.md §2.8) and joint-limit slow-down (0.05 on MJX with the
 # safe and robust loops since 2026-12-20; `limits` names it explicitly, so its rows stay comparable
 # with the soak before that); soak.json records both. SCENARIOS=a,b narrows the
-# soak steps to those scenarios (to split a step over calls); OBS=paper runs them with the paper's
-# observation (12) instead of the plant's (docs/STUDIES.md §1.5, the simultaneous tails).
+# soak steps to those scenarios (to split a step over calls); OBS=M runs them with observation M
+# (paper, robust or paper-in-rotation) instead of the default (docs/STUDIES.md §1.5, the
+# simultaneous tails).
 set -euo pipefail
 step=${1:?step: soak, soak2, maxforce, soakp, limits, speed, heldout, sensors or coverage}
 out=${OUT:-results}/gpu-$step

@@ -32,7 +32,7 @@ from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.physics import PHYSICS
 from jaxident.plants.factory import default_observation, make_plant
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATIONS, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATION_CHOICES, get_scenario
 from jaxident.trials import sample_trials
 
 QUANTITIES = {
@@ -123,8 +123,8 @@ def main(argv=None) -> int:
     p.add_argument(
         "--observation",
         default=None,
-        choices=sorted(OBSERVATIONS),
-        help="filter observation (default: the plant's joint, `default_observation`)",
+        choices=list(OBSERVATION_CHOICES),
+        help="filter observation (default: the plant's for the loop, `default_observation`)",
     )
     p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))
@@ -133,7 +133,7 @@ def main(argv=None) -> int:
     plant, ranges = make_plant(args.plant, None, 1, physics=args.physics)
     gains = load_gains(args.gains)
     args.loop = args.loop or loop_for(args.gains)
-    args.observation = args.observation or default_observation(args.plant)
+    args.observation = args.observation or default_observation(args.plant, args.loop)
     args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, args.loop)
     horizon = Horizon(args.horizon)
     names = args.scenarios.split(",")

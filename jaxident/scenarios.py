@@ -54,7 +54,8 @@ class Scenario:
       observation: the joint-location filter's observation model (see
         `OBSERVATIONS`): ``"paper"`` (default), all three rows of (12);
         ``"robust"``, only the torque about k̂, which a hinge cannot transmit
-        (docs/ALGORITHM.md §2.8).
+        (docs/ALGORITHM.md §2.8). `with_observation` also takes a rule of
+        `OBSERVATION_RULES` and stores the model it picks for this scenario.
       tracking_power: if set (the ``"tracking"`` loop: 2), the adaptive laws
         (16), (18) weight their speed v_d (ω_d) by how closely the joint
         executes it, ``max(0, 1 − |1 − s_m/s_d|)**power`` with s_m the measured
@@ -85,10 +86,15 @@ class Scenario:
         return dataclasses.replace(self, limit_stop=check_limit_stop(width))
 
     def with_observation(self, observation: str) -> Scenario:
-        """This scenario with the joint-location observation model ``observation``."""
+        """This scenario with the joint-location observation model ``observation``:
+        a model of `OBSERVATIONS`, or a rule of `OBSERVATION_RULES`, resolved to the
+        model it picks for this scenario's motion."""
+        if observation in OBSERVATION_RULES:
+            observation = "paper" if self.rotate else "robust"
         if observation not in OBSERVATIONS:
             raise ValueError(
-                f"unknown observation model {observation!r}; choose from {', '.join(OBSERVATIONS)}"
+                f"unknown observation model {observation!r}; choose from "
+                f"{', '.join(OBSERVATION_CHOICES)}"
             )
         return dataclasses.replace(self, observation=observation)
 
@@ -135,6 +141,17 @@ OBSERVATIONS = {
     "paper": "all three rows of (12): the joint transmits no torque",
     "robust": "only the torque about k̂, which a hinge cannot transmit (line contacts)",
 }
+# Rules that pick one of `OBSERVATIONS` per scenario (`Scenario.with_observation`).
+# "paper-in-rotation": the paper's (12) in runs that rotate, "robust" in runs that
+# only translate. With one sensor and the force regulated along the contact
+# normal, "robust" cannot see the joint's offset along that normal, and in
+# rotation that offset costs the tracking loop's t̂ (docs/STUDIES.md §1.5); in
+# translation the hinge's torque, read as a lever arm by (12), walks p̂_c away
+# (§1.8).
+OBSERVATION_RULES = {
+    "paper-in-rotation": "'paper' in runs that rotate, 'robust' in runs that only translate",
+}
+OBSERVATION_CHOICES = (*OBSERVATIONS, *OBSERVATION_RULES)
 
 
 TRANSLATIONAL = Scenario("translational", translate=True, rotate=False)

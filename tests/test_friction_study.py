@@ -43,8 +43,9 @@ def test_the_command_reports_each_friction_for_both_gain_sets(tmp_path):
     assert friction.main(argv) == 0
     data = json.loads((tmp_path / "friction.json").read_text())
     assert data["frictions"] == [0.0, 3.0, 6.0] and data["times_s"] == [5.0]
-    assert (data["observation"], data["limit_stop"]) == ("paper", None)  # the analytic defaults
+    assert data["limit_stop"] is None  # the analytic defaults
     assert set(data["gains"]) == set(friction.GAINS)
+    assert {entry["observation"] for entry in data["gains"].values()} == {"paper"}
     for entry in data["gains"].values():
         rows = [entry["rows"][k] for k in ("0", "3", "6")]
         assert all(r["finite"] == 2 for r in rows)

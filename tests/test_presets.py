@@ -12,7 +12,7 @@ import pytest
 
 from jaxident import cli, gains_io, presets
 from jaxident.cli import options
-from jaxident.plants.factory import JOINT_OBSERVATION, default_limit_stop
+from jaxident.plants.factory import default_limit_stop, default_observation
 from jaxident.scenarios import DEFAULT_LOOP
 from jaxident.studies import preset as study
 from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
@@ -67,9 +67,17 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
     assert settings["seed"] not in study.stage_seeds()
     assert study.stage_seeds() >= {0, VAL_SEED_OFFSET, TEST_SEED_OFFSET}
     loops = settings.pop("loops")
-    # Each plant's rows were made with the observation model of its joint (--observation's default).
+    # Each plant's rows were made with its observation model for each gain set's loop
+    # (--observation's default; recorded per gain set since 2026-12-23; the shipped
+    # file's analytic rows predate it and record one model, which every gain set ran).
     plants = data["heldout"]["table"]
-    assert settings.pop("observations") == {p: JOINT_OBSERVATION[p] for p in plants}
+    observations = {
+        p: {g: default_observation(p, loop) for g, loop in loops.items()} for p in plants
+    }
+    recorded = settings.pop("observations")
+    for p in plants:
+        got = recorded[p] if isinstance(recorded[p], dict) else dict.fromkeys(loops, recorded[p])
+        assert got == observations[p], p
     # and its joint-limit slow-down (recorded since 2026-12-21; the shipped file predates it,
     # and its analytic rows had none: the plant has no joint limits).
     stops = {p: {g: default_limit_stop(p, loop) for g, loop in loops.items()} for p in plants}

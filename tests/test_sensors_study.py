@@ -46,7 +46,8 @@ def test_the_command_writes_both_sensor_counts_with_its_settings(tmp_path):
     assert sensors.main(argv) == 0
     data = json.loads((out / "sensors.json").read_text())
     # The analytic plant's defaults: the paper's observation, no joint-limit slow-down.
-    assert (data["observation"], data["limit_stop"], data["loop"]) == ("paper", None, "safe")
+    assert (data["limit_stop"], data["loop"]) == (None, "safe")
+    assert data["observation"] == dict.fromkeys(sensors.SCENARIOS, "paper")
     assert set(data["scenarios"]) == set(sensors.SCENARIOS)
     for rows in data["scenarios"].values():
         assert set(rows) == {"1_sensors", "2_sensors"}

@@ -7,8 +7,8 @@ import pytest
 
 from jaxident.cli import main as cli_main
 from jaxident.cli import options
-from jaxident.plants.factory import default_observation
-from jaxident.scenarios import ROTATIONAL, ScenarioData, axis_observation
+from jaxident.plants.factory import default_observation, plant_scenario
+from jaxident.scenarios import ROTATIONAL, ScenarioData, axis_observation, get_scenario
 from jaxident.studies import transmitted
 from jaxident.types import paper_gains
 
@@ -44,11 +44,41 @@ def test_the_default_observation_is_the_model_of_the_plants_joint():
     hinge, which transmits torque normal to k (docs/STUDIES.md §1.8)."""
     assert default_observation("analytic") == "paper"
     assert default_observation("mjx") == "robust"
-    assert options.resolve_observation(None, "mjx") == "robust"
-    assert options.resolve_observation("paper", "mjx") == "paper"
-    assert options.resolve_observation(None, "analytic") == "paper"
+    assert options.resolve_observation(None, "mjx", "safe") == "robust"
+    assert options.resolve_observation("paper", "mjx", "safe") == "paper"
+    assert options.resolve_observation(None, "analytic", "safe") == "paper"
     with pytest.raises(ValueError, match="unknown plant 'pr2'; choose one of analytic, mjx"):
         default_observation("pr2")
+
+
+def test_the_preset_loop_reads_all_of_12_on_mjx_only_where_the_joint_rotates():
+    """With `tracking` on MJX the default is the rule "paper-in-rotation"
+    (docs/STUDIES.md §1.5); every other loop and plant keeps its joint's model, and
+    an explicit --observation wins."""
+    assert options.resolve_observation(None, "mjx", "tracking") == "paper-in-rotation"
+    assert options.resolve_observation("robust", "mjx", "tracking") == "robust"
+    for loop in ("paper", "safe", "robust"):
+        assert default_observation("mjx", loop) == "robust"
+    assert default_observation("analytic", "tracking") == "paper"
+    picked = {
+        name: plant_scenario("mjx", name, "tracking").observation
+        for name in ("translational", "rotational", "simultaneous", "simultaneous_true_pc")
+    }
+    assert picked == {
+        "translational": "robust",
+        "rotational": "paper",
+        "simultaneous": "paper",
+        "simultaneous_true_pc": "paper",
+    }
+    assert plant_scenario("mjx", "rotational", "safe").observation == "robust"
+
+
+def test_an_observation_rule_resolves_per_scenario_and_an_unknown_name_lists_all():
+    rule = "paper-in-rotation"
+    assert get_scenario("translational").with_observation(rule).observation == "robust"
+    assert get_scenario("rotational").with_observation(rule).observation == "paper"
+    with pytest.raises(ValueError, match="choose from paper, robust, paper-in-rotation"):
+        get_scenario("rotational").with_observation("exact")
 
 
 @pytest.mark.slow  # 4 runs × 8 rotational trials × 90 s on the analytic plant: ~1.5 min

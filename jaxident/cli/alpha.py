@@ -55,7 +55,7 @@ def run(args) -> int:
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()
     loop = options.resolve_loop(args.loop, args.gains)
-    args.observation = options.resolve_observation(args.observation, args.plant)
+    args.observation = options.resolve_observation(args.observation, args.plant, loop)
     args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, loop)
     sc = get_scenario(args.scenario).with_loop(loop, args.max_force)
     sc = sc.with_observation(args.observation).with_limit_stop(args.limit_stop)

@@ -172,26 +172,29 @@ def resolve_limit_stop(limit_stop: float | str | None, plant: str, loop: str) ->
 
 
 def add_observation(p: argparse.ArgumentParser) -> None:
-    """``--observation {paper,robust}``, default: the plant's joint (docs/ALGORITHM.md §2.8)."""
-    from jaxident.scenarios import OBSERVATIONS
+    """``--observation {paper,robust,paper-in-rotation}``, default: the plant's for
+    the loop (docs/ALGORITHM.md §2.8)."""
+    from jaxident.scenarios import OBSERVATION_CHOICES
 
     p.add_argument(
         "--observation",
-        choices=list(OBSERVATIONS),
+        choices=list(OBSERVATION_CHOICES),
         default=None,
         help="observation model of the joint-location filter (default: the one that matches "
         "the plant's joint: 'paper', eq. (12), on the analytic plant, whose joint is the "
         "paper's point contact; 'robust' on mjx, whose hinge transmits torque normal to k: "
-        "it uses only the torque about k, which a hinge cannot transmit; docs/ALGORITHM.md §2.8)",
+        "it uses only the torque about k, which a hinge cannot transmit; on mjx with "
+        "--loop tracking, the preset's, 'paper-in-rotation': 'paper' in runs that rotate, "
+        "'robust' in runs that only translate; docs/ALGORITHM.md §2.8)",
     )
 
 
-def resolve_observation(observation: str | None, plant: str) -> str:
-    """The observation model to run: ``observation`` if given, else the one that
-    matches plant ``plant``'s joint (`jaxident.plants.factory.default_observation`)."""
+def resolve_observation(observation: str | None, plant: str, loop: str) -> str:
+    """The observation model (or rule) to run: ``observation`` if given, else plant
+    ``plant``'s for loop ``loop`` (`jaxident.plants.factory.default_observation`)."""
     from jaxident.plants.factory import default_observation
 
-    return observation if observation is not None else default_observation(plant)
+    return observation if observation is not None else default_observation(plant, loop)
 
 
 def read_json_file(path: Path, option: str, what: str) -> Any:

@@ -109,7 +109,7 @@ def run(args) -> int:
 
     gains = options.gains_file(args.gains, "--gains")
     args.loop = options.resolve_loop(args.loop, args.gains)
-    args.observation = options.resolve_observation(args.observation, args.plant)
+    args.observation = options.resolve_observation(args.observation, args.plant, args.loop)
     args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, args.loop)
     out = options.output_dir(args.out, "--out")
     enable_compilation_cache()

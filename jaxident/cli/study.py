@@ -151,7 +151,7 @@ def run_study(args) -> int:
         loop=loop,
         max_force=args.max_force,
         physics=args.physics,
-        observation=options.resolve_observation(args.observation, args.plant),
+        observation=options.resolve_observation(args.observation, args.plant, loop),
         limit_stop=options.resolve_limit_stop(args.limit_stop, args.plant, loop),
     )
     t0 = time.perf_counter()

@@ -148,7 +148,7 @@ def config_from_args(args) -> TuneConfig:
         loop=loop,
         max_force=args.max_force,
         physics=args.physics,
-        observation=options.resolve_observation(args.observation, args.plant),
+        observation=options.resolve_observation(args.observation, args.plant, loop),
         limit_stop=options.resolve_limit_stop(args.limit_stop, args.plant, loop),
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,

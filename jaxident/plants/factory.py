@@ -17,6 +17,15 @@ PLANTS = ("analytic", "mjx")
 # torque is read as a lever arm, and in translation p̂_c ends farther from p_c
 # than it started in a third of the trials (docs/STUDIES.md §1.8).
 JOINT_OBSERVATION = {"analytic": "paper", "mjx": "robust"}
+# Where a loop runs better with another model than its plant's joint's: the
+# `tracking` loop (the shipped preset's) on MJX reads all of (12) in runs that
+# rotate. There `robust` leaves the joint's offset along the contact normal
+# where its prior put it, the rotation's velocity at that wrong p̂_c reads as
+# sliding, and the tracking weight throttles t̂'s law in exactly those grasps:
+# simultaneous θ_t p99/mean 3.90-3.96 over 8 192 MJX trials at each of two
+# seeds, against 2.39-2.42 with (12), every trial finite, below its start and
+# off its limits (docs/STUDIES.md §1.5).
+LOOP_OBSERVATION = {("mjx", "tracking"): "paper-in-rotation"}
 # The joint-limit slow-down each plant's `safe` and `robust` loops run
 # (``--limit-stop``'s default; docs/ALGORITHM.md §2.6). The analytic plant has
 # no joint limits. On MJX, rotation drives the rod arm's wrist flex onto its
@@ -33,13 +42,15 @@ def _known(plant: str) -> str:
     return plant
 
 
-def default_observation(plant: str) -> str:
-    """The observation model that matches plant ``plant``'s joint (`JOINT_OBSERVATION`).
+def default_observation(plant: str, loop: str = DEFAULT_LOOP) -> str:
+    """The observation model (or rule, `jaxident.scenarios.OBSERVATION_RULES`) that
+    plant ``plant`` runs with loop ``loop``: `LOOP_OBSERVATION`'s if it names the
+    pair, else the model of the plant's joint (`JOINT_OBSERVATION`).
 
     Raises:
       ValueError: for an unknown plant.
     """
-    return JOINT_OBSERVATION[_known(plant)]
+    return LOOP_OBSERVATION.get((plant, loop), JOINT_OBSERVATION[_known(plant)])
 
 
 def default_limit_stop(plant: str, loop: str) -> float | None:
@@ -56,8 +67,8 @@ def plant_scenario(
     plant: str, name: str, loop: str = DEFAULT_LOOP, max_force: float | None = None
 ) -> Scenario:
     """Scenario ``name`` as the commands run it on plant ``plant``: loop variant
-    ``loop`` with force limit ``max_force``, the observation model of the plant's
-    joint (`default_observation`) and its joint-limit slow-down for that loop
+    ``loop`` with force limit ``max_force``, the plant's observation model for that
+    loop (`default_observation`) and its joint-limit slow-down for that loop
     (`default_limit_stop`). `get_scenario` alone gives the paper's observation
     and no slow-down, the analytic plant's defaults.
 
@@ -65,7 +76,7 @@ def plant_scenario(
       ValueError: for an unknown plant, scenario or loop, or a non-positive force.
     """
     sc = get_scenario(name).with_loop(loop, max_force)
-    sc = sc.with_observation(default_observation(plant))
+    sc = sc.with_observation(default_observation(plant, loop))
     return sc.with_limit_stop(default_limit_stop(plant, loop))
 
 

@@ -83,7 +83,6 @@ def main(argv=None) -> int:
         "seed": HELDOUT["seed"],
         "physics": HELDOUT["physics"],
         "initial_error": HELDOUT["initial_errors"][0],
-        "observation": base.observation,
         "limit_stop": base.limit_stop,
         "frictions": frictions,
         "times_s": times,
@@ -105,7 +104,12 @@ def main(argv=None) -> int:
                 "force_peak": mean_peak_force(trace, finite),
                 "finite": int(finite.sum()),
             }
-        result["gains"][name] = {"loop": sc.loop, "wall_s": wall, "rows": rows}
+        result["gains"][name] = {
+            "loop": sc.loop,
+            "observation": sc.observation,  # the plant's for that loop
+            "wall_s": wall,
+            "rows": rows,
+        }
         print(name, json.dumps(rows), flush=True)
         write_json(args.out / "friction.json", result)  # each gain set as it ends
     write_final(args.out / "friction.json", result, t_all)

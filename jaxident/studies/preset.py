@@ -40,8 +40,8 @@ from jaxident import gains_io, runner
 from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
 from jaxident.jsonfile import write_json
 from jaxident.plants.factory import (
-    JOINT_OBSERVATION,
     default_limit_stop,
+    default_observation,
     make_plant,
     plant_scenario,
 )
@@ -161,9 +161,9 @@ def heldout(
     scenarios=SCENARIOS,
 ) -> tuple[dict, dict]:
     """Every gain set on the same held-out trials of each scenario, each with its
-    loop (``settings["loops"][name]``, default `DEFAULT_LOOP`) and the observation
-    model of the plant's joint and its joint-limit slow-down (`plant_scenario`, as
-    the CLI's defaults).
+    loop (``settings["loops"][name]``, default `DEFAULT_LOOP`) and the plant's
+    observation model and joint-limit slow-down for that loop (`plant_scenario`,
+    as the CLI's defaults).
 
     Returns:
       ``(rows, series)``: rows[gains][scenario] = means at the report time (and
@@ -290,13 +290,17 @@ def evaluate(
     plants, gains: dict[str, Gains], out: Path, settings: dict = HELDOUT, loops=None
 ) -> dict:
     """`heldout` on each plant at each initial error, gain set ``g`` with loop
-    ``loops[g]`` (default `DEFAULT_LOOP`), each plant with the observation model of
-    its joint (`JOINT_OBSERVATION`); writes heldout.{json,md,png}."""
+    ``loops[g]`` (default `DEFAULT_LOOP`), each plant with its observation model and
+    joint-limit slow-down for that loop (`default_observation`, `default_limit_stop`);
+    writes heldout.{json,md,png}."""
     out.mkdir(parents=True, exist_ok=True)
     settings = {
         **settings,
         "loops": {g: (loops or {}).get(g, DEFAULT_LOOP) for g in gains},
-        "observations": {p: JOINT_OBSERVATION[p] for p in plants},
+    }
+    settings["observations"] = {
+        p: {g: default_observation(p, loop) for g, loop in settings["loops"].items()}
+        for p in plants
     }
     settings["limit_stops"] = {
         p: {g: default_limit_stop(p, loop) for g, loop in settings["loops"].items()} for p in plants

@@ -129,7 +129,7 @@ def main(argv=None) -> int:
         "seed": args.seed,
         "gains": args.gains,
         "loop": loop,
-        "observation": scenarios[0].observation,
+        "observation": {sc.name: sc.observation for sc in scenarios},
         "limit_stop": scenarios[0].limit_stop,
         "sensors": args.sensors,
         "scenarios": {},
