@@ -1,8 +1,8 @@
 """The MJX trials that diverged with the paper's loop (docs/STUDIES.md §1), at CI size.
 
 Seed 424242, drawn one by one as in the study: with the default `safe` loop
-(the shipped preset: with its own loop, `robust`) and the plant's default
-observation model and joint-limit slow-down every one stays finite, off its
+(the shipped preset: with its own loop, `tracking`) and the plant's default
+observation model and joint-limit slow-down for the loop every one stays finite, off its
 joint limits and ends with
 smaller errors than it started with; the paper's loop still diverges on one of
 them (so the test can fail).
