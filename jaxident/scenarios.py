@@ -89,7 +89,7 @@ class Scenario:
         """This scenario with the joint-location observation model ``observation``:
         a model of `OBSERVATIONS`, or a rule of `OBSERVATION_RULES`, resolved to the
         model it picks for this scenario's motion."""
-        if observation in OBSERVATION_RULES:
+        if observation == "paper-in-rotation":
             observation = "paper" if self.rotate else "robust"
         if observation not in OBSERVATIONS:
             raise ValueError(
