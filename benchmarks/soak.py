@@ -30,9 +30,9 @@ from jaxident.cli import options
 from jaxident.gains_io import load_gains, loop_for
 from jaxident.jaxconfig import enable_compilation_cache
 from jaxident.physics import PHYSICS
-from jaxident.plants.factory import default_observation, make_plant
+from jaxident.plants.factory import make_plant
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP, LOOPS, OBSERVATION_CHOICES, get_scenario
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS, get_scenario
 from jaxident.trials import sample_trials
 
 QUANTITIES = {
@@ -120,12 +120,7 @@ def main(argv=None) -> int:
     )
     p.add_argument("--max-force", type=float, default=None)
     options.add_limit_stop(p)
-    p.add_argument(
-        "--observation",
-        default=None,
-        choices=list(OBSERVATION_CHOICES),
-        help="filter observation (default: the plant's for the loop, `default_observation`)",
-    )
+    options.add_observation(p)
     p.add_argument("--mixed", action="store_true", help="all scenarios in one batch")
     p.add_argument("--out", type=Path, default=Path("results/soak"))
     args = p.parse_args(argv)
@@ -133,7 +128,7 @@ def main(argv=None) -> int:
     plant, ranges = make_plant(args.plant, None, 1, physics=args.physics)
     gains = load_gains(args.gains)
     args.loop = args.loop or loop_for(args.gains)
-    args.observation = args.observation or default_observation(args.plant, args.loop)
+    args.observation = options.resolve_observation(args.observation, args.plant, args.loop)
     args.limit_stop = options.resolve_limit_stop(args.limit_stop, args.plant, args.loop)
     horizon = Horizon(args.horizon)
     names = args.scenarios.split(",")
