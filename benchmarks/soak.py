@@ -35,13 +35,6 @@ from jaxident.rollout import Horizon
 from jaxident.scenarios import DEFAULT_LOOP, LOOPS, get_scenario
 from jaxident.trials import sample_trials
 
-QUANTITIES = {
-    "translational": ("theta_t", "pc_error"),
-    "rotational": ("theta_k", "pc_error"),
-    "simultaneous": ("theta_t", "theta_k", "pc_error"),
-}
-
-
 WORST = 20  # trials listed per quantity in soak.json, largest final error first
 
 
@@ -178,11 +171,12 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             trace, finite, _ = runner.run(plant, gains, trials, sc, horizon, chunk=args.chunk)
             wall = time.perf_counter() - t0
-        table = tail_table(trace, finite, QUANTITIES[name])
+        quantities = stats.estimated(sc)  # any scenario: θ_t if it translates, θ_k if it rotates
+        table = tail_table(trace, finite, quantities)
         # Indices are positions in the full draw of the seed.
         for k in ("non_finite_trials", "limit_hit_trials", "worse_than_start_trials"):
             table[k] = [int(keep[i]) for i in table[k]]
-        for qn in QUANTITIES[name]:
+        for qn in quantities:
             table[qn]["worst"] = [[int(keep[i]), v] for i, v in table[qn]["worst"]]
         table.update(
             unreachable=np.nonzero(~ok)[0].tolist(), n=int(keep.size), wall_s=wall, environment=env
@@ -193,7 +187,7 @@ def main(argv=None) -> int:
             f"  {'quantity':<10} {'mean':>8} {'p95':>8} {'p99':>8} {'max':>8} {'p99/mean':>8} "
             f"{'worse':>7}"
         )
-        for qn in QUANTITIES[name]:
+        for qn in quantities:
             r = table[qn]
             print(
                 f"  {qn:<10} {r['mean']:>8.4f} {r['p95']:>8.4f} {r['p99']:>8.4f} "

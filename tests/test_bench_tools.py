@@ -101,13 +101,16 @@ def test_soak_runs_a_preset_with_its_loop_and_records_what_ran(tmp_path):
     assert sorted(i for i, _ in worst) == [0, 1, 2]
     assert [v for _, v in worst] == sorted((v for _, v in worst), reverse=True)
     assert worst[0][1] == table["theta_k"]["max"]
-    # A second call into the same --out adds its scenario and keeps the first's ...
-    more = [a if a != "rotational" else "translational" for a in argv]
+    # A second call into the same --out adds its scenario and keeps the first's; any
+    # scenario of the library has its table, with the errors it estimates ...
+    more = [a if a != "rotational" else "simultaneous_true_pc" for a in argv]
     assert soak.main([*more, "--out", str(tmp_path / "a")]) == 0
     data = json.loads((tmp_path / "a" / "soak.json").read_text())
-    assert sorted(data["scenarios"]) == ["rotational", "translational"]
+    assert sorted(data["scenarios"]) == ["rotational", "simultaneous_true_pc"]
     assert data["scenarios"]["rotational"] == table
-    assert data["scenarios"]["translational"]["environment"] == data["environment"]  # where it ran
+    added = data["scenarios"]["simultaneous_true_pc"]
+    assert added["environment"] == data["environment"]  # where it ran
+    assert {"theta_t", "theta_k", "pc_error"} <= set(added) and "theta_t" not in table
     # ... and one with other settings is refused before it runs, naming the fix.
     with pytest.raises(SystemExit, match="other settings \\(loop\\).*another --out"):
         soak.main([*argv, "--loop", "safe", "--out", str(tmp_path / "a")])
