@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import shutil
+from fractions import Fraction
 from pathlib import Path
 
 import jax
@@ -23,7 +25,7 @@ from jaxident.scenarios import get_scenario
 from jaxident.testing.finite_differences import central_differences
 from jaxident.trials import TrialRanges, sample_trials
 from jaxident.tuning import checkpoint
-from jaxident.types import paper_gains
+from jaxident.types import Trace, paper_gains
 
 FD_RTOL = 1e-3  # the issue's bound on |grad − FD| / |FD|
 FD_STEP = 1e-4  # central-difference step in the unconstrained coordinates
@@ -56,7 +58,7 @@ def _trials64(ranges, scenario=SCENARIO, n=BATCH, seed=11):
     )
 
 
-def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
+def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE, loss=None):
     """Compare the reverse-mode gradient with central differences, per free parameter.
 
     Two checks on one compiled loss: the identification error alone (every
@@ -65,7 +67,8 @@ def check_fd_gradient(plant, ranges, scenario=SCENARIO, free=tuning.TUNABLE):
     second: at α = 0.5 both arms move equally fast and max ‖q̇‖_∞ has a kink
     exactly there. Returns the relative errors per coordinate label.
     """
-    problem = tuning.Problem(plant, scenario, HORIZON, tuple(free), tuning.LossConfig(w_qdot=1.0))
+    loss = tuning.LossConfig(w_qdot=1.0) if loss is None else loss
+    problem = tuning.Problem(plant, scenario, HORIZON, tuple(free), loss)
     trials = _trials64(ranges, scenario)
     ev = jax.jit(tuning.make_eval(problem))
     vg = jax.jit(tuning.value_and_grad(problem))
@@ -119,6 +122,15 @@ def test_mixed_gradient_matches_finite_differences():
         check_fd_gradient(plant, ranges, scenario=ALL, free=("gamma_t", "gamma_k", "alpha"))
 
 
+@pytest.mark.slow  # a grad compile of the mixed batch (~1 min on 2 cores)
+def test_tail_term_gradient_matches_finite_differences():
+    """--w-cvar: the gradient through each block's worst trial (cvar 0.5 of 2)."""
+    plant, ranges = analytic()
+    loss = tuning.LossConfig(w_qdot=1.0, w_cvar=1.0, cvar=0.5)
+    with jax.enable_x64(True):
+        check_fd_gradient(plant, ranges, scenario=ALL, free=("gamma_t", "gamma_k", "Q"), loss=loss)
+
+
 @pytest.mark.slow  # moved out of the quick suite (its cold compile)
 @pytest.mark.parametrize("penalties", ["batch", "scenario"])
 def test_mixed_loss_is_the_sum_of_the_scenarios_losses(penalties):
@@ -167,6 +179,93 @@ def test_scenario_all_needs_multiples_of_three():
         _cfg(scenario="all", batch=3, val_trials=2).check()
     with pytest.raises(ValueError, match="unknown scenario 'everything'"):
         _cfg(scenario="everything").check()
+
+
+_TAIL_RTOL = 1e-6  # float32 sums of a few hundred terms
+
+
+def _worst_mean(x: np.ndarray, fraction: float) -> np.ndarray:
+    """NumPy reference CVaR: the mean of the ⌈fraction · n⌉ largest (exact rational ceiling)."""
+    n = x.shape[-1]
+    k = max(1, math.ceil(Fraction(str(fraction)) * n))
+    return np.sort(x, axis=-1)[..., n - k :].mean(-1)
+
+
+@pytest.mark.parametrize("fraction, n", [(0.02, 500), (0.07, 100), (0.05, 10), (1.0, 7), (1e-4, 9)])
+def test_cvar_is_the_mean_of_the_worst_share(fraction, n):
+    x = np.random.default_rng(n).lognormal(size=(3, n)).astype(np.float32)
+    got = np.asarray(tuning.cvar(jnp.asarray(x), fraction))
+    np.testing.assert_allclose(got, _worst_mean(x, fraction), rtol=_TAIL_RTOL)
+
+
+def _synthetic_trace(rng, b: int, n_rec: int):
+    """A Trace with the fields the loss reads (times, errors, peaks); the rest None."""
+    t = np.broadcast_to(np.arange(1, n_rec + 1) / 10.0, (b, n_rec))
+    f = lambda: jnp.asarray(rng.lognormal(size=(b, n_rec)), jnp.float32)  # noqa: E731
+    none = Trace(*[None] * len(Trace._fields))
+    return none._replace(
+        time=jnp.asarray(t, jnp.float32),
+        theta_t=f(),
+        theta_k=f(),
+        pc_error=f(),
+        force_peak=f(),
+        qdot_peak=f(),
+    )
+
+
+def test_tail_term_adds_each_scenarios_cvar():
+    """--w-cvar: the loss of a mixed batch is Σ_s mean_s + w Σ_s CVaR_s of the
+    per-trial time-weighted errors (a NumPy reference, blocks in order)."""
+    rng = np.random.default_rng(3)
+    per, n_rec = 40, 6
+    tr = _synthetic_trace(rng, 3 * per, n_rec)
+    cfg = tuning.LossConfig(w_cvar=0.5, cvar=0.1, time_power=2.0)
+    inf = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+    got, aux = tuning.batch_loss(tr, ALL, cfg, inf)
+    t = np.asarray(tr.time[0], np.float64)
+    T = t[-1] + (t[1] - t[0])
+    w = (t / T) ** 2 / np.sum((t / T) ** 2)
+    want_mean, want_tail = 0.0, 0.0
+    for j, sc in enumerate(ALL):
+        rows = slice(j * per, (j + 1) * per)
+        e = cfg.w_pc * np.asarray(tr.pc_error[rows], np.float64)
+        e = e + (np.asarray(tr.theta_t[rows]) if sc.translate else 0.0)
+        e = e + (np.asarray(tr.theta_k[rows]) if sc.rotate else 0.0)
+        e = e @ w
+        want_mean += e.mean()
+        want_tail += _worst_mean(e, cfg.cvar)
+    np.testing.assert_allclose(float(aux["tail"]), want_tail, rtol=_TAIL_RTOL)
+    np.testing.assert_allclose(float(got), want_mean + 0.5 * want_tail, rtol=_TAIL_RTOL)
+    off, aux_off = tuning.batch_loss(tr, ALL, dataclasses.replace(cfg, w_cvar=0.0), inf)
+    assert "tail" not in aux_off  # off: the loss and its record as before the option
+    np.testing.assert_allclose(float(off), want_mean, rtol=_TAIL_RTOL)
+
+
+@pytest.mark.parametrize(
+    "loss, match",
+    [
+        (dict(cvar=0.0), r"--cvar 0\.0: give the worst trials' share .* in \(0, 1\]"),
+        (dict(cvar=1.5), r"--cvar 1\.5"),
+        (dict(w_cvar=-1.0), r"--w-cvar -1\.0: give a weight >= 0"),
+        (dict(w_cvar=float("nan")), r"--w-cvar nan"),
+    ],
+)
+def test_bad_tail_settings_name_the_fix(loss, match):
+    with pytest.raises(ValueError, match=match):
+        _cfg(loss=tuning.LossConfig(**loss)).check()
+
+
+def test_tail_options_reach_the_loss_and_an_old_run_had_none():
+    from jaxident import cli
+
+    args = cli.build_parser().parse_args(["tune", "--w-cvar", "2", "--cvar", "0.02"])
+    cfg = cli_tune.config_from_args(args)
+    assert (cfg.loss.w_cvar, cfg.loss.cvar) == (2.0, 0.02)
+    saved = cfg.to_json()
+    saved["loss"] = {k: v for k, v in saved["loss"].items() if k not in ("w_cvar", "cvar")}
+    with pytest.raises(ValueError, match=r"loss\.w_cvar: saved 0\.0, now 2\.0"):
+        tuning.check_resume_config(saved, cfg)  # a run saved before the option had none
+    tuning.check_resume_config(saved, dataclasses.replace(cfg, loss=tuning.LossConfig()))
 
 
 @pytest.mark.slow  # also checked by default in test_gradients.py

@@ -98,6 +98,19 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--w-qdot", type=float, default=L.w_qdot)
     p.add_argument("--qdot-ratio", type=positive_float, default=L.qdot_ratio)
     p.add_argument(
+        "--w-cvar",
+        type=float,
+        default=L.w_cvar,
+        help="weight of a tail term: each scenario's CVaR, the mean error of its worst "
+        "--cvar share of the trials, added to its mean error (default: %(default)s, off)",
+    )
+    p.add_argument(
+        "--cvar",
+        type=float,
+        default=L.cvar,
+        help="the worst trials' share for --w-cvar, in (0, 1] (default: %(default)s)",
+    )
+    p.add_argument(
         "--penalties",
         choices=["batch", "scenario"],
         default=L.penalties,
@@ -119,6 +132,8 @@ def config_from_args(args) -> TuneConfig:
         w_qdot=args.w_qdot,
         qdot_ratio=args.qdot_ratio,
         penalties=args.penalties,
+        w_cvar=args.w_cvar,
+        cvar=args.cvar,
     )
     start = None
     if args.start_gains is not None:  # read first: its errors name the fix

@@ -108,7 +108,7 @@ LEGACY_DEFAULTS = {
     "limit_stop": None,
 }
 # Loss settings a run recorded before they existed had, implicitly.
-LEGACY_LOSS_DEFAULTS = {"penalties": "batch"}
+LEGACY_LOSS_DEFAULTS = {"penalties": "batch", "w_cvar": 0.0, "cvar": 0.05}
 
 
 def check_resume_config(saved: dict, cfg) -> None:

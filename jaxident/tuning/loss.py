@@ -1,4 +1,4 @@
-"""The tuning loss: time-weighted identification errors and peak penalties (docs/TUNING.md).
+"""The tuning loss: identification errors, peak penalties, a tail term (docs/TUNING.md).
 
 The gradient flows through the whole closed loop (plant, Kalman filter,
 adaptive laws, ECTS), one `jax.checkpoint`-ed recording period at a time,
@@ -8,6 +8,7 @@ optionally truncated every K periods.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -39,6 +40,10 @@ class LossConfig:
       force_limit: absolute limit [N]; overrides force_ratio.
       w_qdot: weight of the same penalty on max_t ‖q̇‖_∞ (0: off).
       qdot_ratio, qdot_limit: as for the force.
+      w_cvar: weight of the tail term: each scenario block's CVaR (`cvar`, the
+        mean of its worst trials' errors) added to its mean error (0: off).
+      cvar: the worst trials' share of each block, in (0, 1]: the mean of
+        its ⌈cvar · n⌉ largest per-trial errors.
       penalties: for a mixed batch (``--scenario all``), ``"scenario"``
         (default): one penalty per scenario block on its own mean peak
         against its own limit (the paper gains' peak in that scenario × the
@@ -57,6 +62,8 @@ class LossConfig:
     qdot_ratio: float = 1.5
     qdot_limit: float | None = None
     penalties: str = "scenario"
+    w_cvar: float = 0.0
+    cvar: float = 0.05
 
 
 PENALTIES = ("batch", "scenario")
@@ -113,6 +120,18 @@ def trial_errors(trace: Trace, scenario: Scenarios, cfg: LossConfig) -> Array:
     return jnp.sum(e * w, axis=-1)
 
 
+def tail_count(fraction: float, n: int) -> int:
+    """How many of ``n`` trials are the worst ``fraction``: ⌈fraction · n⌉, at least 1."""
+    return max(1, min(n, math.ceil(round(fraction * n, 9))))
+
+
+def cvar(x: Array, fraction: float) -> Array:
+    """The conditional value at risk of the last axis of ``x``: the mean of its
+    `tail_count` largest entries (the worst ``fraction`` of the trials)."""
+    k = tail_count(fraction, x.shape[-1])
+    return jnp.mean(jax.lax.top_k(x, k)[0], axis=-1)
+
+
 def peaks(trace: Trace) -> tuple[Array, Array]:
     """Per-trial max over time of ‖f‖ and of ‖q̇‖_∞."""
     return jnp.max(trace.force_peak, -1), jnp.max(trace.qdot_peak, -1)
@@ -124,10 +143,13 @@ def batch_loss(
     """The tuning loss of a batch of traces (leading axis: trials) and its parts.
 
     A mixed batch's error is the sum over its scenarios of their mean errors
-    (the blocks are equal, so: the number of scenarios × the batch mean).
+    (the blocks are equal, so: the number of scenarios × the batch mean). With
+    ``cfg.w_cvar`` the loss adds w_cvar × the sum over the blocks of their
+    CVaR (`cvar`), reported as ``aux["tail"]`` (unweighted).
     """
     n_sc = len(scenario) if isinstance(scenario, tuple) else 1
-    err = n_sc * jnp.mean(trial_errors(trace, scenario, cfg))
+    e = trial_errors(trace, scenario, cfg)
+    err = n_sc * jnp.mean(e)
     f_pk, qd_pk = peaks(trace)
     if cfg.penalties == "scenario" and n_sc > 1:  # each block's mean, shape (n_sc,)
         f_mean, qd_mean = (jnp.mean(x.reshape((n_sc, -1) + x.shape[1:]), 1) for x in (f_pk, qd_pk))
@@ -138,6 +160,9 @@ def batch_loss(
     pen_q = cfg.w_qdot * hinge(qd_mean, limits.qdot) if cfg.w_qdot else 0.0
     loss = err + pen_f + pen_q
     aux = dict(error=err, force_peak=f_mean, qdot_peak=qd_mean, penalty=pen_f + pen_q)
+    if cfg.w_cvar:
+        aux["tail"] = jnp.sum(cvar(e.reshape(n_sc, -1), cfg.cvar))
+        loss = loss + cfg.w_cvar * aux["tail"]
     return loss, aux
 
 

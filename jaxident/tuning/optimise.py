@@ -104,6 +104,13 @@ class TuneConfig:
             raise ValueError(
                 f"unknown --penalties {self.loss.penalties!r}; choose one of {', '.join(PENALTIES)}"
             )
+        if not self.loss.w_cvar >= 0.0:
+            raise ValueError(f"--w-cvar {self.loss.w_cvar}: give a weight >= 0 (0: no tail term)")
+        if not 0.0 < self.loss.cvar <= 1.0:
+            raise ValueError(
+                f"--cvar {self.loss.cvar}: give the worst trials' share of each scenario's "
+                "block, in (0, 1] (e.g. 0.05: the worst 5 %)"
+            )
         ref = reference_names(self.free)
         if ref and isinstance(sc, tuple):
             raise ValueError(
