@@ -17,7 +17,6 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 
 from jaxident.types import Gains
 
@@ -36,7 +35,11 @@ TUNABLE = GAINS + REFERENCE
 # β_τ when only translating) get a zero gradient and Adam leaves them alone.
 DEFAULT_FREE = POSITIVE + COVARIANCES
 
-_LOWER = np.tril_indices(3, -1)
+# The strictly lower entries of a 3×3 matrix, in the order of np.tril_indices(3, -1).
+# Static Python ints, not a NumPy index array: under JAX 0.10 such an index,
+# once used in float32 code, kept its int32 width inside a later
+# `jax.enable_x64` block and failed there (tests/test_tuning.py).
+_LOWER = ((1, 0), (2, 0), (2, 1))
 
 
 def parse_free(text: str | Sequence[str] | None) -> tuple[str, ...]:
@@ -67,13 +70,15 @@ def spd_to_unconstrained(S: Array) -> Array:
     L = jnp.linalg.cholesky(S)
     d = jnp.diagonal(L)
     M = L / d[:, None]
-    return jnp.concatenate([jnp.log(d), M[_LOWER]])
+    return jnp.concatenate([jnp.log(d), jnp.stack([M[i, j] for i, j in _LOWER])])
 
 
 def unconstrained_to_spd(u: Array) -> Array:
     """Inverse of `spd_to_unconstrained`: S = L Lᵀ, L = diag(e^l)(I + M), M strictly lower."""
     d = jnp.exp(u[:3])
-    M = jnp.zeros((3, 3), u.dtype).at[_LOWER].set(u[3:])
+    M = jnp.zeros((3, 3), u.dtype)
+    for k, (i, j) in enumerate(_LOWER):
+        M = M.at[i, j].set(u[3 + k])
     L = d[:, None] * (jnp.eye(3, dtype=u.dtype) + M)
     return L @ L.T
 
