@@ -268,6 +268,264 @@ def test_tail_options_reach_the_loss_and_an_old_run_had_none():
     tuning.check_resume_config(saved, dataclasses.replace(cfg, loss=tuning.LossConfig()))
 
 
+# --objective tail-ratio (docs/TUNING.md): a NumPy reference of the loss, its
+# holds' references, unequal blocks, the settings' errors, its gradient.
+TAIL_LOSS = tuning.LossConfig(
+    objective="tail-ratio", blocks=(1, 4, 1), cvar=0.1, rms_window=0.25, w_rms=0.5,
+    w_hold=3.0, hold_slack=0.05, w_force=2.0,
+)  # fmt: skip
+
+
+def _numpy_tail_parts(tr, counts, cfg):
+    """Per block: {column: (mean, log CVaR − log mean)} of the final values, and of
+    the target's window RMS under column 3 (float64, sorted CVaR)."""
+    t = np.asarray(tr.time[0], np.float64)
+    window = t > t[-1] - cfg.rms_window
+    ratio = lambda x: np.log(_worst_mean(x, cfg.cvar)) - np.log(x.mean())  # noqa: E731
+    starts = np.cumsum((0,) + counts)
+    parts = []
+    for sc, a, b in zip(ALL, starts[:-1], starts[1:], strict=True):
+        row = {}
+        est = dict(theta_t=sc.translate, theta_k=sc.rotate, pc_error=True)
+        for i, q in enumerate(("theta_t", "theta_k", "pc_error")):
+            if est[q]:
+                x = np.asarray(getattr(tr, q), np.float64)[a:b, -1]
+                row[i] = (x.mean(), ratio(x))
+        if sc.name == "rotational":
+            x = np.asarray(tr.theta_k, np.float64)[a:b][:, window]
+            rms = np.sqrt((x**2).mean(-1))
+            row[3] = (rms.mean(), ratio(rms))
+        parts.append(row)
+    return parts
+
+
+def test_tail_ratio_loss_matches_a_numpy_reference():
+    """The target's two ratios, plus the squared hinges of every mean and every
+    other tail term over their references (some active, some not, one off), plus
+    the per-block force penalty, in blocks of 1:4:1."""
+    rng = np.random.default_rng(5)
+    counts = (10, 40, 10)
+    tr = _synthetic_trace(rng, sum(counts), 6)
+    cfg = TAIL_LOSS
+    parts = _numpy_tail_parts(tr, counts, cfg)
+    ref_m = np.full((3, 4), np.inf)
+    ref_t = np.full((3, 4), np.inf)
+    for b, row in enumerate(parts):
+        for c, (m, r) in row.items():
+            ref_m[b, c] = m * (0.8 if (b + c) % 2 else 1.3)  # every other mean above its hold
+            ref_t[b, c] = r - (0.2 if (b + c) % 2 else -0.2)
+    ref_m[0, 2] = np.inf  # a hold that is off
+    f_pk = np.asarray(tr.force_peak, np.float64).max(-1)
+    f_mean = np.array([f_pk[:10].mean(), f_pk[10:50].mean(), f_pk[50:].mean()])
+    f_lim = f_mean * np.array([0.9, 1.1, 0.95])
+    limits = tuning.Limits(
+        jnp.asarray(f_lim, jnp.float32), jnp.asarray(np.inf), jnp.asarray(ref_m, jnp.float32),
+        jnp.asarray(ref_t, jnp.float32),
+    )  # fmt: skip
+    got, aux = tuning.batch_loss(tr, ALL, cfg, limits)
+    target = parts[1][1][1] + cfg.w_rms * parts[1][3][1]
+    hold = 0.0
+    for b, row in enumerate(parts):
+        for c, (m, r) in row.items():
+            hold += max(m / ref_m[b, c] - 1.0, 0.0) ** 2
+            if not (b == 1 and c in (1, 3)):  # the target's own ratios are lowered, not held
+                hold += max(r - ref_t[b, c] - cfg.hold_slack, 0.0) ** 2
+    force = np.sum(np.maximum(f_mean / f_lim - 1.0, 0.0) ** 2)
+    assert hold > 0.0 and force > 0.0
+    np.testing.assert_allclose(float(aux["error"]), target, rtol=_TAIL_RTOL)
+    np.testing.assert_allclose(float(aux["tail"]), parts[1][1][1], rtol=_TAIL_RTOL)
+    np.testing.assert_allclose(
+        float(aux["penalty"]), cfg.w_hold * hold + cfg.w_force * force, rtol=1e-5
+    )
+    np.testing.assert_allclose(
+        float(got), target + cfg.w_hold * hold + cfg.w_force * force, rtol=1e-5
+    )
+
+
+def test_tail_ratio_references_are_the_start_gains_and_hold_nothing_there():
+    """`initial_limits`: the references are the start's means and tail terms on the
+    validation trials (inf where a block has none, or for the target's own), so
+    that at the start gains the loss is the target's ratios alone."""
+    rng = np.random.default_rng(6)
+    tr = _synthetic_trace(rng, 60, 6)
+    cfg = _cfg(scenario="all", batch=6, val_trials=60, loss=TAIL_LOSS, horizon=0.6)
+    ev = lambda u, fixed, val, lim: tuning.batch_loss(tr, ALL, cfg.loss, lim)  # noqa: E731
+    lim = tuning.initial_limits(cfg, ev, {}, paper_gains(), None, ALL)
+    _, aux0 = ev(None, None, None, tuning.Limits(jnp.inf, jnp.inf))
+    has, held = tuning.tail_mask(ALL, cfg.loss)
+    np.testing.assert_array_equal(np.isfinite(np.asarray(lim.mean)), has)
+    np.testing.assert_array_equal(np.isfinite(np.asarray(lim.tail)), held)
+    np.testing.assert_allclose(np.asarray(lim.mean)[has], np.asarray(aux0["means"])[has])
+    assert not held[1, 1] and not held[1, 3] and has[1, 1] and has[1, 3]
+    np.testing.assert_allclose(np.asarray(lim.force), 1.2 * np.asarray(aux0["force_peak"]))
+    loss, aux = ev(None, None, None, lim)
+    assert float(aux["penalty"]) == 0.0
+    np.testing.assert_allclose(float(loss), float(aux0["error"]), rtol=1e-6)
+
+
+def test_unequal_blocks_are_each_scenarios_own_draws_and_losses():
+    """--block-weights 1,2,1: the blocks are each scenario's first draws of the
+    seed, and the ``error`` loss is the sum of the blocks' own losses."""
+    _, ranges = analytic()
+    w = (1, 2, 1)
+    cfg = _cfg(scenario="all", batch=8, val_trials=8, loss=tuning.LossConfig(blocks=w))
+    cfg.check()
+    trials = tuning.trials_for(cfg, ranges, cfg.seed, 8)
+    starts = (0, 2, 6, 8)
+    flat = jax.tree_util.tree_leaves
+    for j, sc in enumerate(ALL):
+        alone = tuning.trials_for(_cfg(scenario=sc.name), ranges, cfg.seed, 2 * w[j])
+        block = jax.tree_util.tree_map(lambda x, j=j: x[starts[j] : starts[j + 1]], trials)
+        for a, b in zip(flat(block), flat(alone), strict=True):
+            np.testing.assert_array_equal(a, b)
+    tr = _synthetic_trace(np.random.default_rng(7), 8, 5)
+    inf = tuning.Limits(jnp.asarray(np.inf), jnp.asarray(np.inf))
+    got, _ = tuning.batch_loss(tr, ALL, cfg.loss, inf)
+    want = 0.0
+    for j, sc in enumerate(ALL):
+        part = jax.tree_util.tree_map(
+            lambda x, j=j: None if x is None else x[starts[j] : starts[j + 1]], tr
+        )
+        want += float(tuning.batch_loss(part, sc, tuning.LossConfig(), inf)[0])
+    np.testing.assert_allclose(float(got), want, rtol=_TAIL_RTOL)
+
+
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        (dict(loss=tuning.LossConfig(objective="ratio")), r"unknown --objective 'ratio'"),
+        (
+            dict(loss=dataclasses.replace(TAIL_LOSS, blocks=(), tail_target="rotational")),
+            r"tail target 'rotational': give SCENARIO:QUANTITY",
+        ),
+        (
+            dict(loss=dataclasses.replace(TAIL_LOSS, blocks=())),
+            r"--tail-target rotational:theta_k: the run tunes on simultaneous; name one",
+        ),
+        (
+            dict(
+                scenario="all",
+                batch=3,
+                val_trials=3,
+                loss=dataclasses.replace(TAIL_LOSS, blocks=(), tail_target="translational:theta_k"),
+            ),
+            r"the translational experiment does not estimate theta_k",
+        ),  # fmt: skip
+        (
+            dict(scenario="all", batch=6, val_trials=6, loss=TAIL_LOSS),
+            r"--rms-window 0\.25: give seconds in \(0, --horizon 0\.2\]",
+        ),
+        (
+            dict(
+                scenario="all",
+                batch=6,
+                val_trials=6,
+                loss=dataclasses.replace(TAIL_LOSS, rms_window=0.1, w_hold=-1.0),
+            ),
+            r"--w-hold -1\.0: give a value >= 0",
+        ),  # fmt: skip
+        (
+            dict(scenario="all", batch=6, val_trials=6, loss=tuning.LossConfig(blocks=(1, 4))),
+            r"--block-weights 1,4: give 3 positive integers, one per scenario",
+        ),
+        (
+            dict(scenario="all", batch=6, val_trials=6, loss=tuning.LossConfig(blocks=(1, 0, 1))),
+            r"--block-weights 1,0,1: give 3 positive integers",
+        ),
+        (
+            dict(scenario="all", batch=8, val_trials=6, loss=tuning.LossConfig(blocks=(1, 4, 1))),
+            r"--batch 8 with --scenario all: use a multiple of 6 \(the 3 scenarios' blocks "
+            r"in the ratio 1:4:1\)",
+        ),
+        (dict(loss=tuning.LossConfig(blocks=(1, 1, 1))), r"--block-weights needs --scenario all"),
+        (dict(average_from=5), r"--average-from 5: give a step in 1\.\.--steps \(4\)"),
+    ],
+)
+def test_bad_tail_ratio_settings_name_the_fix(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _cfg(**kw).check()
+
+
+def test_tail_ratio_options_reach_the_config_and_an_old_run_had_none(capsys):
+    from jaxident import cli
+
+    argv = ["tune", "--scenario", "all", "--batch", "6", "--val-trials", "6"]
+    argv += ["--objective", "tail-ratio", "--block-weights", "1,4,1", "--average-from", "3"]
+    argv += ["--w-hold", "4", "--hold-slack", "0.1", "--w-rms", "0", "--rms-window", "5"]
+    cfg = cli_tune.config_from_args(cli.build_parser().parse_args(argv))
+    L = cfg.loss
+    assert (L.objective, L.blocks, L.w_hold, L.hold_slack, L.w_rms, L.rms_window) == (
+        "tail-ratio", (1, 4, 1), 4.0, 0.1, 0.0, 5.0
+    )  # fmt: skip
+    assert cfg.average_from == 3
+    assert tuning.TuneConfig.from_json(json.loads(json.dumps(cfg.to_json()))) == cfg
+    saved = _cfg().to_json()  # a run saved before the options: none of them
+    saved.pop("average_from")
+    for k in ("objective", "blocks", "tail_target", "w_rms", "rms_window", "w_hold"):
+        saved["loss"].pop(k)
+    tuning.check_resume_config(saved, _cfg())
+    with pytest.raises(ValueError, match=r"loss\.objective: saved 'error', now 'tail-ratio'"):
+        tuning.check_resume_config(saved, _cfg(loss=dataclasses.replace(TAIL_LOSS, blocks=())))
+    assert cli.main(["tune", "--block-weights", "1,x"]) == 2
+    err = capsys.readouterr().err
+    assert "--block-weights '1,x': give comma-separated positive integers" in err
+
+
+@pytest.mark.slow  # a grad compile of the mixed batch (~1 min on 2 cores)
+def test_tail_ratio_gradient_matches_finite_differences():
+    """--objective tail-ratio: the gradient of the target's ratios, the active holds
+    and the force penalty (references below the start's) against central differences."""
+    plant, ranges = analytic()
+    loss = dataclasses.replace(TAIL_LOSS, blocks=(), cvar=0.5, rms_window=0.1)
+    free = ("gamma_k", "alpha_tau", "Q")
+    problem = tuning.Problem(plant, ALL, HORIZON, free, loss)
+    with jax.enable_x64(True):
+        trials = _trials64(ranges, ALL)
+        fixed = paper_gains(jnp.float64)._replace(alpha=jnp.asarray(0.4))
+        u0 = tuning.to_unconstrained(fixed, free, ALL)
+        ev = jax.jit(tuning.make_eval(problem))
+        inf = jnp.asarray(np.inf)
+        _, aux = ev(u0, fixed, trials, tuning.Limits(inf, inf))
+        has, held = tuning.tail_mask(ALL, loss)
+        limits = tuning.Limits(
+            0.9 * aux["force_peak"], inf,
+            jnp.where(has, 0.9 * aux["means"], jnp.inf),
+            jnp.where(held, aux["tails"] - 0.1, jnp.inf),
+        )  # fmt: skip
+        (_, aux), g = jax.jit(tuning.value_and_grad(problem))(u0, fixed, trials, limits)
+        assert float(aux["penalty"]) > 0.0 and float(aux["error"]) != 0.0
+        flat, unravel = ravel_pytree(u0)
+        fd = central_differences(
+            lambda x: ev(unravel(jnp.asarray(x)), fixed, trials, limits)[0], flat, FD_STEP
+        )
+        gflat = np.asarray(ravel_pytree(g)[0])
+        floor = FD_FLOOR * np.max(np.abs(fd))
+        err = np.abs(gflat - fd) / np.maximum(np.abs(fd), floor)
+        assert np.all(err <= FD_RTOL), f"grad {gflat}, fd {fd}, rel {err}"
+
+
+@pytest.mark.slow  # a tune run's cold compile
+def test_average_from_reports_the_mean_of_the_iterates_and_resumes(tmp_path):
+    """--average-from 2 of 4 steps: the tuned parameters are the mean of those after
+    steps 2, 3 and 4 (each read from an interrupted run), and a run interrupted
+    in the averaging ends at the same mean."""
+    plant, ranges = analytic()
+    cfg = _cfg(average_from=2)
+    iterates = []
+    for k in range(1, 5):
+        r = tuning.tune(
+            cfg, plant, ranges, out=tmp_path / "a", resume=k > 1, log=None, stop_after=k
+        )
+        iterates.append(r.u)
+    assert iterates[2]["gamma_t"] != iterates[3]["gamma_t"]  # it moves
+    full = tuning.tune(cfg, plant, ranges, out=tmp_path / "b", log=None)
+    for name in cfg.free:
+        want = np.mean([np.asarray(u[name], np.float64) for u in iterates[1:]], 0)
+        np.testing.assert_allclose(r.avg_u[name], want, rtol=1e-6, err_msg=name)
+        np.testing.assert_array_equal(full.avg_u[name], r.avg_u[name], err_msg=name)
+    assert tuning.tune(_cfg(), plant, ranges, out=tmp_path / "c", log=None).avg_u is None
+
+
 @pytest.mark.slow  # also checked by default in test_gradients.py
 def test_vmap_grad_equals_grad_vmap():
     plant, ranges = analytic()

@@ -10,7 +10,7 @@ from jaxident.cli import options
 from jaxident.cli.options import positive_float, positive_int
 from jaxident.rollout import CHECKPOINTS, Horizon
 from jaxident.tuning import checkpoint
-from jaxident.tuning.loss import LossConfig
+from jaxident.tuning.loss import OBJECTIVES, LossConfig
 from jaxident.tuning.optimise import TuneConfig, tune
 from jaxident.tuning.params import DEFAULT_FREE, REFERENCE, TUNABLE, parse_free
 from jaxident.tuning.report import gains_json, write_report
@@ -117,8 +117,72 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="with --scenario all: one force/joint-speed penalty per scenario against "
         "that scenario's own paper-gains peak (default), or one on the whole batch",
     )
+    p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default=L.objective,
+        help="'error': the time-weighted errors (default); 'tail-ratio': lower the tail of "
+        "--tail-target's final value over its mean (log CVaR of the worst --cvar share less "
+        "log mean), holding every mean and every other tail term at the start gains' "
+        "(docs/TUNING.md)",
+    )
+    p.add_argument(
+        "--tail-target",
+        default=L.tail_target,
+        help="with --objective tail-ratio, SCENARIO:QUANTITY (theta_t, theta_k or pc_error) "
+        "whose tail to lower (default: %(default)s)",
+    )
+    p.add_argument(
+        "--w-rms",
+        type=float,
+        default=L.w_rms,
+        help="weight of the same ratio on each trial's RMS of the target over the last "
+        "--rms-window seconds (default: %(default)s)",
+    )
+    p.add_argument("--rms-window", type=positive_float, default=L.rms_window)
+    p.add_argument(
+        "--w-hold",
+        type=float,
+        default=L.w_hold,
+        help="weight of the penalties that hold the means and other tails (default: %(default)s)",
+    )
+    p.add_argument(
+        "--hold-slack",
+        type=float,
+        default=L.hold_slack,
+        help="how far a held tail term may rise before its penalty acts (default: %(default)s)",
+    )
+    p.add_argument(
+        "--block-weights",
+        default="",
+        help="with --scenario all, the ratio of the scenario blocks' sizes in the order "
+        "translational,rotational,simultaneous, e.g. 1,4,1 (default: equal)",
+    )
+    p.add_argument(
+        "--average-from",
+        type=positive_int,
+        default=None,
+        help="report the mean of the parameters after steps N … --steps (in the tuning's "
+        "coordinates) as the tuned gains, instead of the best validation's",
+    )
     p.set_defaults(run=run)
     return p
+
+
+def parse_blocks(text: str) -> tuple[int, ...]:
+    """``--block-weights`` as a tuple of ints (empty: equal blocks).
+
+    Raises:
+      UsageError: naming the form to use.
+    """
+    if not text.strip():
+        return ()
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise options.UsageError(
+            f"--block-weights {text!r}: give comma-separated positive integers, e.g. 1,4,1"
+        ) from None
 
 
 def config_from_args(args) -> TuneConfig:
@@ -134,6 +198,13 @@ def config_from_args(args) -> TuneConfig:
         penalties=args.penalties,
         w_cvar=args.w_cvar,
         cvar=args.cvar,
+        objective=args.objective,
+        blocks=parse_blocks(args.block_weights),
+        tail_target=args.tail_target,
+        w_rms=args.w_rms,
+        rms_window=args.rms_window,
+        w_hold=args.w_hold,
+        hold_slack=args.hold_slack,
     )
     start = None
     if args.start_gains is not None:  # read first: its errors name the fix
@@ -168,6 +239,7 @@ def config_from_args(args) -> TuneConfig:
         robot=None if args.robot is None else str(options.robot_file(args.robot)),
         rod_site=args.rod_site,
         surface_site=args.surface_site,
+        average_from=args.average_from,
     )
     cfg.check()
     return cfg

@@ -2,7 +2,8 @@
 
 - `params`: the free gains and reference motion in unconstrained coordinates (log,
   Cholesky, logit).
-- `loss`: the time-weighted identification loss with peak penalties, its gradient.
+- `loss`: the time-weighted identification loss with peak penalties, or the
+  tail-ratio objective, and its gradient.
 - `optimise`: `TuneConfig`, Adam with clipping and non-finite steps skipped, `tune`.
 - `checkpoint`: the run directory (config.json, checkpoint.npz), resume.
 - `report`: held-out evaluation, ``tuned.json`` and the figures.
@@ -18,13 +19,20 @@ from jaxident.tuning.checkpoint import (
     check_resume_config,
 )
 from jaxident.tuning.loss import (
+    OBJECTIVES,
+    TAIL_QUANTITIES,
     Limits,
     LossConfig,
     Problem,
     batch_loss,
+    block_counts,
     cvar,
     loss_fn,
     peaks,
+    tail_mask,
+    tail_parts,
+    tail_ratio,
+    tail_ratio_loss,
     time_weights,
     traces,
     trial_errors,
@@ -37,6 +45,7 @@ from jaxident.tuning.optimise import (
     VAL_SEED_OFFSET,
     TuneConfig,
     TuneResult,
+    initial_limits,
     make_eval,
     make_train_step,
     nonfinite_count,
@@ -79,8 +88,10 @@ __all__ = [
     "LEGACY_CHECKPOINT_FILE",
     "Limits",
     "LossConfig",
+    "OBJECTIVES",
     "POSITIVE",
     "Problem",
+    "TAIL_QUANTITIES",
     "TEST_SEED_OFFSET",
     "TUNABLE",
     "GAINS",
@@ -89,6 +100,7 @@ __all__ = [
     "TuneResult",
     "VAL_SEED_OFFSET",
     "batch_loss",
+    "block_counts",
     "check_resume_config",
     "cvar",
     "evaluate",
@@ -98,6 +110,7 @@ __all__ = [
     "reference_values",
     "gains_from_json",
     "gains_json",
+    "initial_limits",
     "loss_fn",
     "make_eval",
     "make_train_step",
@@ -108,6 +121,10 @@ __all__ = [
     "plot_before_after",
     "plot_loss_curve",
     "spd_to_unconstrained",
+    "tail_mask",
+    "tail_parts",
+    "tail_ratio",
+    "tail_ratio_loss",
     "theta_summary",
     "time_weights",
     "to_unconstrained",

@@ -2,8 +2,9 @@
 
 A run directory holds ``config.json`` (the `TuneConfig`) and
 ``checkpoint.npz``: the unconstrained parameters ``u/NAME`` and
-``best_u/NAME``, the start gains ``fixed/FIELD``, the penalty limits
-``limits/FIELD``, the optimiser state as its flattened leaves
+``best_u/NAME`` (and ``avg_u/NAME``, the running sum behind
+``--average-from``), the start gains ``fixed/FIELD``, the penalty limits
+and references ``limits/FIELD``, the optimiser state as its flattened leaves
 ``opt_state/I``, and the rest of the loop state as a JSON string under
 ``state.json``. Arrays are stored by name, so a checkpoint written before a
 field was added to `Gains` still loads (the missing gain comes from the run's
@@ -99,16 +100,30 @@ def read_config(out: Path) -> dict:
 
 # Settings a run saved before they existed had, implicitly: the paper's loop, no
 # force limit (docs/ALGORITHM.md §2.5–2.6), the default physics (§3), the
-# paper's observation model (§2.8), no joint-limit slow-down (§2.6).
+# paper's observation model (§2.8), no joint-limit slow-down (§2.6), no
+# averaged parameters.
 LEGACY_DEFAULTS = {
     "loop": "paper",
     "max_force": None,
     "physics": "default",
     "observation": "paper",
     "limit_stop": None,
+    "average_from": None,
 }
-# Loss settings a run recorded before they existed had, implicitly.
-LEGACY_LOSS_DEFAULTS = {"penalties": "batch", "w_cvar": 0.0, "cvar": 0.05}
+# Loss settings a run recorded before they existed had, implicitly (the
+# tail-ratio settings are unused by the ``error`` objective: their defaults).
+LEGACY_LOSS_DEFAULTS = {
+    "penalties": "batch",
+    "w_cvar": 0.0,
+    "cvar": 0.05,
+    "objective": "error",
+    "blocks": [],
+    "tail_target": "rotational:theta_k",
+    "w_rms": 0.5,
+    "rms_window": 10.0,
+    "w_hold": 10.0,
+    "hold_slack": 0.05,
+}
 
 
 def check_resume_config(saved: dict, cfg) -> None:
@@ -121,7 +136,7 @@ def check_resume_config(saved: dict, cfg) -> None:
       ValueError: naming each setting that differs, with both values.
     """
     now = json.loads(json.dumps(cfg.to_json()))
-    saved = {**LEGACY_DEFAULTS, **saved}
+    saved = json.loads(json.dumps({**LEGACY_DEFAULTS, **saved}))  # tuples as lists
     if isinstance(saved.get("loss"), dict):
         saved["loss"] = {**LEGACY_LOSS_DEFAULTS, **saved["loss"]}
     diffs = []
@@ -147,8 +162,8 @@ def check_resume_config(saved: dict, cfg) -> None:
 def save_state(out: Path, state: dict) -> None:
     """Write the loop state (see the module docstring) atomically to ``out/checkpoint.npz``."""
     arrays: dict[str, np.ndarray] = {}
-    for group in ("u", "best_u"):
-        for name, v in state[group].items():
+    for group in ("u", "best_u", "avg_u"):
+        for name, v in state.get(group, {}).items():
             arrays[f"{group}/{name}"] = np.asarray(v)
     for group in ("fixed", "limits"):
         for name, v in state[group]._asdict().items():
@@ -157,7 +172,7 @@ def save_state(out: Path, state: dict) -> None:
     for i, leaf in enumerate(leaves):
         arrays[f"opt_state/{i}"] = np.asarray(leaf)
     meta = {k: state[k] for k in _JSON_KEYS}
-    meta.update(format=FORMAT, opt_state_leaves=len(leaves))
+    meta.update(format=FORMAT, opt_state_leaves=len(leaves), avg_n=state.get("avg_n", 0))
     arrays["state.json"] = np.asarray(json.dumps(meta))
     buf = io.BytesIO()
     np.savez(buf, **arrays)
@@ -179,6 +194,13 @@ def _named(cls, values: dict, default, path: Path):
     if missing and default is None:
         raise ValueError(f"{path} lacks the {cls.__name__} fields {missing}")
     return cls(**{f: values[f] if f in values else default._asdict()[f] for f in cls._fields})
+
+
+def _limits(values: dict, path: Path) -> Limits:
+    """`Limits` from ``values``; a run saved before the tail-ratio references
+    existed had none (`Limits`' defaults: no hold penalty)."""
+    defaults = Limits._field_defaults
+    return _named(Limits, {**defaults, **values}, None, path)
 
 
 def _opt_state(leaves: list, template, path: Path):
@@ -222,7 +244,14 @@ def load_state(out: Path, opt_template, fixed_default: Gains | None = None) -> d
             f"cannot resume: {path} is not a readable tuning checkpoint ({e}); "
             "use another --out or remove the file to start afresh"
         ) from None
-    groups: dict[str, dict] = {"u": {}, "best_u": {}, "fixed": {}, "limits": {}, "opt_state": {}}
+    groups: dict[str, dict] = {
+        "u": {},
+        "best_u": {},
+        "avg_u": {},
+        "fixed": {},
+        "limits": {},
+        "opt_state": {},
+    }
     for key, v in arrays.items():
         group, _, name = key.partition("/")
         groups[group][name] = v
@@ -231,8 +260,10 @@ def load_state(out: Path, opt_template, fixed_default: Gains | None = None) -> d
     state.update(
         u=groups["u"],
         best_u=groups["best_u"],
+        avg_u=groups["avg_u"],
+        avg_n=int(meta.get("avg_n", 0)),
         fixed=_named(Gains, groups["fixed"], fixed_default, path),
-        limits=_named(Limits, groups["limits"], None, path),
+        limits=_limits(groups["limits"], path),
         opt_state=_opt_state(leaves, opt_template, path),
     )
     return state
@@ -276,5 +307,7 @@ def _load_legacy(path: Path, opt_template, fixed_default: Gains | None) -> dict:
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state["opt_state"])]
     state["opt_state"] = _opt_state(leaves, opt_template, path)
     state["fixed"] = _named(Gains, state["fixed"], fixed_default, path)
-    state["limits"] = _named(Limits, state["limits"], None, path)
+    state["limits"] = _limits(state["limits"], path)
+    state.setdefault("avg_u", {})
+    state.setdefault("avg_n", 0)
     return state

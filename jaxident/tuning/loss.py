@@ -1,5 +1,9 @@
 """The tuning loss: identification errors, peak penalties, a tail term (docs/TUNING.md).
 
+Two objectives (`OBJECTIVES`): ``error``, the time-weighted errors; and
+``tail-ratio``, the tail of one final error relative to its mean, with the
+other errors and tails held at the start gains' (`tail_ratio_loss`).
+
 The gradient flows through the whole closed loop (plant, Kalman filter,
 adaptive laws, ECTS), one `jax.checkpoint`-ed recording period at a time,
 optionally truncated every K periods.
@@ -14,6 +18,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from jaxident.rollout import Horizon, rollout
 from jaxident.scenarios import Scenario, ScenarioData
@@ -44,6 +49,19 @@ class LossConfig:
         mean of its worst trials' errors) added to its mean error (0: off).
       cvar: the worst trials' share of each block, in (0, 1]: the mean of
         its ⌈cvar · n⌉ largest per-trial errors.
+      objective: ``"error"`` (the errors above) or ``"tail-ratio"``
+        (`tail_ratio_loss`: the tail of ``tail_target``'s final value over its
+        mean; w_theta, w_pc, time_power and w_cvar are then unused).
+      blocks: for a mixed batch, the ratio of its scenario blocks' sizes (in
+        the order of the scenarios; () : equal blocks).
+      tail_target: ``"SCENARIO:QUANTITY"`` whose ratio ``tail-ratio`` lowers;
+        QUANTITY one of `TAIL_QUANTITIES`, estimated in that scenario.
+      w_rms: weight of the same ratio of each trial's RMS of the target over
+        the last ``rms_window`` seconds of the horizon.
+      w_hold: weight of the hold penalties of ``tail-ratio``: each mean and
+        each other tail term against the start gains' (`Limits`).
+      hold_slack: how far each held tail term may rise before its penalty
+        acts (a tail term of a few hundred trials is noisy); means have none.
       penalties: for a mixed batch (``--scenario all``), ``"scenario"``
         (default): one penalty per scenario block on its own mean peak
         against its own limit (the paper gains' peak in that scenario × the
@@ -64,9 +82,23 @@ class LossConfig:
     penalties: str = "scenario"
     w_cvar: float = 0.0
     cvar: float = 0.05
+    objective: str = "error"
+    blocks: tuple[int, ...] = ()
+    tail_target: str = "rotational:theta_k"
+    w_rms: float = 0.5
+    rms_window: float = 10.0
+    w_hold: float = 10.0
+    hold_slack: float = 0.05
 
 
 PENALTIES = ("batch", "scenario")
+OBJECTIVES = ("error", "tail-ratio")
+# The final errors that `tail_ratio_loss` reads, in the column order of
+# `Limits.mean` / `Limits.tail`; column `RMS_COLUMN` is the target's RMS.
+TAIL_QUANTITIES = ("theta_t", "theta_k", "pc_error")
+RMS_COLUMN = len(TAIL_QUANTITIES)
+_OFF = np.float32(np.inf)  # a reference that no penalty reaches
+_TINY = 1e-30  # floor under the logarithms of `tail_ratio`
 
 
 class Limits(NamedTuple):
@@ -74,6 +106,11 @@ class Limits(NamedTuple):
 
     force: Array  # shape=() or (scenarios,) with per-scenario penalties, N
     qdot: Array  # shape as force, rad/s or m/s (the plant's joint units)
+    # `tail_ratio_loss`'s references, shape=(scenarios, RMS_COLUMN + 1) (or
+    # one scenario's row): each final error's mean and tail term at the
+    # start gains; inf where a scenario does not estimate the quantity.
+    mean: Array = _OFF
+    tail: Array = _OFF
 
 
 def time_weights(times: Array, power: float) -> Array:
@@ -89,14 +126,44 @@ def time_weights(times: Array, power: float) -> Array:
 Scenarios = Scenario | tuple[Scenario, ...]
 
 
-def mixed_data(scenarios: tuple[Scenario, ...], n: int) -> ScenarioData:
-    """Per-trial scenario data of a mixed batch of ``n`` trials (equal blocks)."""
-    if n % len(scenarios):
+def block_counts(n: int, n_blocks: int, weights: tuple[int, ...] = ()) -> tuple[int, ...]:
+    """Sizes of the consecutive scenario blocks of a batch of ``n`` trials: in the
+    ratio ``weights`` (`LossConfig.blocks`), equal when it is empty.
+
+    Raises:
+      ValueError: if ``n`` does not split so, naming the multiple to use.
+    """
+    if not weights:
+        if n % n_blocks:
+            raise ValueError(
+                f"a batch of {n} trials does not split into {n_blocks} equal scenario blocks: "
+                f"use a multiple of {n_blocks}"
+            )
+        return (n // n_blocks,) * n_blocks
+    if len(weights) != n_blocks or min(weights) < 1:
         raise ValueError(
-            f"a batch of {n} trials does not split into {len(scenarios)} equal scenario blocks: "
-            f"use a multiple of {len(scenarios)}"
+            f"block weights {list(weights)}: give {n_blocks} positive integers, one per scenario"
         )
-    return ScenarioData.stack(scenarios, [n // len(scenarios)] * len(scenarios))
+    total = sum(weights)
+    if n % total:
+        raise ValueError(
+            f"a batch of {n} trials does not split into blocks in the ratio "
+            f"{':'.join(map(str, weights))}: use a multiple of {total}"
+        )
+    return tuple(n // total * w for w in weights)
+
+
+def mixed_data(
+    scenarios: tuple[Scenario, ...], n: int, weights: tuple[int, ...] = ()
+) -> ScenarioData:
+    """Per-trial scenario data of a mixed batch of ``n`` trials (`block_counts`)."""
+    return ScenarioData.stack(scenarios, list(block_counts(n, len(scenarios), weights)))
+
+
+def split_blocks(x: Array, counts: tuple[int, ...]) -> list[Array]:
+    """``x`` cut along its leading (trial) axis into consecutive blocks of ``counts``."""
+    starts = np.cumsum((0,) + tuple(counts))
+    return [x[a:b] for a, b in zip(starts[:-1], starts[1:], strict=True)]
 
 
 def trial_errors(trace: Trace, scenario: Scenarios, cfg: LossConfig) -> Array:
@@ -107,7 +174,7 @@ def trial_errors(trace: Trace, scenario: Scenarios, cfg: LossConfig) -> Array:
     w = time_weights(trace.time.reshape(-1, trace.time.shape[-1])[0], cfg.time_power)
     e = cfg.w_pc * trace.pc_error
     if isinstance(scenario, tuple):  # per-trial flags, trials on the leading axis
-        data = mixed_data(scenario, trace.pc_error.shape[0])
+        data = mixed_data(scenario, trace.pc_error.shape[0], cfg.blocks)
         tr = data.translate.reshape((-1,) + (1,) * (e.ndim - 1))
         ro = data.rotate.reshape(tr.shape)
         theta = jnp.where(tr, trace.theta_t, 0.0) + jnp.where(ro, trace.theta_k, 0.0)
@@ -137,33 +204,177 @@ def peaks(trace: Trace) -> tuple[Array, Array]:
     return jnp.max(trace.force_peak, -1), jnp.max(trace.qdot_peak, -1)
 
 
+def _block_means(x: Array, counts: tuple[int, ...]) -> Array:
+    """Each block's mean over its trials, shape (blocks,) + x.shape[1:]."""
+    if len(set(counts)) == 1:
+        return jnp.mean(x.reshape((len(counts), -1) + x.shape[1:]), 1)
+    return jnp.stack([jnp.mean(b, 0) for b in split_blocks(x, counts)])
+
+
+def _peak_penalties(
+    trace: Trace, counts: tuple[int, ...], cfg: LossConfig, limits: Limits
+) -> tuple[Array, Array, Array]:
+    """The peak-force and peak-speed penalty (`LossConfig`) and the mean peaks it reads:
+    one per block with ``penalties="scenario"`` and several blocks, else of the batch."""
+    f_pk, qd_pk = peaks(trace)
+    if cfg.penalties == "scenario" and len(counts) > 1:
+        f_mean, qd_mean = _block_means(f_pk, counts), _block_means(qd_pk, counts)
+    else:
+        f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
+    hinge = lambda x, lim: jnp.sum(jax.nn.relu(x / lim - 1.0) ** 2)
+    pen_f = cfg.w_force * hinge(f_mean, limits.force) if cfg.w_force else 0.0
+    pen_q = cfg.w_qdot * hinge(qd_mean, limits.qdot) if cfg.w_qdot else 0.0
+    return pen_f + pen_q, f_mean, qd_mean
+
+
+def _scenarios_and_counts(trace: Trace, scenario: Scenarios, cfg: LossConfig):
+    scs = scenario if isinstance(scenario, tuple) else (scenario,)
+    return scs, block_counts(trace.pc_error.shape[0], len(scs), cfg.blocks if len(scs) > 1 else ())
+
+
 def batch_loss(
     trace: Trace, scenario: Scenarios, cfg: LossConfig, limits: Limits
 ) -> tuple[Array, dict[str, Array]]:
     """The tuning loss of a batch of traces (leading axis: trials) and its parts.
 
     A mixed batch's error is the sum over its scenarios of their mean errors
-    (the blocks are equal, so: the number of scenarios × the batch mean). With
+    (with equal blocks: the number of scenarios × the batch mean). With
     ``cfg.w_cvar`` the loss adds w_cvar × the sum over the blocks of their
-    CVaR (`cvar`), reported as ``aux["tail"]`` (unweighted).
+    CVaR (`cvar`), reported as ``aux["tail"]`` (unweighted). With
+    ``cfg.objective == "tail-ratio"``: `tail_ratio_loss`.
     """
-    n_sc = len(scenario) if isinstance(scenario, tuple) else 1
+    if cfg.objective == "tail-ratio":
+        return tail_ratio_loss(trace, scenario, cfg, limits)
+    scs, counts = _scenarios_and_counts(trace, scenario, cfg)
     e = trial_errors(trace, scenario, cfg)
-    err = n_sc * jnp.mean(e)
-    f_pk, qd_pk = peaks(trace)
-    if cfg.penalties == "scenario" and n_sc > 1:  # each block's mean, shape (n_sc,)
-        f_mean, qd_mean = (jnp.mean(x.reshape((n_sc, -1) + x.shape[1:]), 1) for x in (f_pk, qd_pk))
+    if len(set(counts)) == 1:
+        err = len(scs) * jnp.mean(e)
     else:
-        f_mean, qd_mean = jnp.mean(f_pk), jnp.mean(qd_pk)
-    hinge = lambda x, lim: jnp.sum(jax.nn.relu(x / lim - 1.0) ** 2)
-    pen_f = cfg.w_force * hinge(f_mean, limits.force) if cfg.w_force else 0.0
-    pen_q = cfg.w_qdot * hinge(qd_mean, limits.qdot) if cfg.w_qdot else 0.0
-    loss = err + pen_f + pen_q
-    aux = dict(error=err, force_peak=f_mean, qdot_peak=qd_mean, penalty=pen_f + pen_q)
+        err = sum(jnp.mean(b) for b in split_blocks(e, counts))
+    penalty, f_mean, qd_mean = _peak_penalties(trace, counts, cfg, limits)
+    loss = err + penalty
+    aux = dict(error=err, force_peak=f_mean, qdot_peak=qd_mean, penalty=penalty)
     if cfg.w_cvar:
-        aux["tail"] = jnp.sum(cvar(e.reshape(n_sc, -1), cfg.cvar))
+        aux["tail"] = sum(cvar(b, cfg.cvar) for b in split_blocks(e, counts))
         loss = loss + cfg.w_cvar * aux["tail"]
     return loss, aux
+
+
+def parse_tail_target(target: str) -> tuple[str, str]:
+    """``"SCENARIO:QUANTITY"`` as (scenario name, quantity in `TAIL_QUANTITIES`).
+
+    Raises:
+      ValueError: for another form or quantity, naming the valid ones.
+    """
+    name, sep, quantity = target.partition(":")
+    if not sep or not name or quantity not in TAIL_QUANTITIES:
+        raise ValueError(
+            f"tail target {target!r}: give SCENARIO:QUANTITY with QUANTITY one of "
+            f"{', '.join(TAIL_QUANTITIES)} (e.g. rotational:theta_k)"
+        )
+    return name, quantity
+
+
+def tail_columns(scenario: Scenario) -> tuple[int, ...]:
+    """The columns of `TAIL_QUANTITIES` that ``scenario`` estimates (‖p_c − p̂_c‖ always)."""
+    est = {"theta_t": scenario.translate, "theta_k": scenario.rotate, "pc_error": True}
+    return tuple(i for i, q in enumerate(TAIL_QUANTITIES) if est[q])
+
+
+def tail_ratio(x: Array, fraction: float) -> Array:
+    """log CVaR − log mean of the last axis of ``x`` (positive errors): how far the
+    worst ``fraction`` of the trials lies above the mean, scale-free."""
+    log = lambda v: jnp.log(jnp.maximum(v, _TINY))
+    return log(cvar(x, fraction)) - log(jnp.mean(x, axis=-1))
+
+
+def window_rms(x: Array, times: Array, window: float) -> Array:
+    """Each trial's RMS of ``x`` (trials, time) over the samples later than the last
+    one less ``window`` seconds."""
+    w = (times > times[-1] - window).astype(x.dtype)
+    return jnp.sqrt(jnp.maximum(jnp.sum(w * x**2, -1) / jnp.sum(w), _TINY))
+
+
+def tail_parts(trace: Trace, scenario: Scenarios, cfg: LossConfig) -> tuple[Array, Array]:
+    """Per block and column (`TAIL_QUANTITIES`, then the target's RMS over the last
+    ``cfg.rms_window`` s): the mean of the final values and their `tail_ratio`,
+    each shape (blocks, `RMS_COLUMN` + 1); 0 where the block has no such value."""
+    scs, counts = _scenarios_and_counts(trace, scenario, cfg)
+    name, quantity = parse_tail_target(cfg.tail_target)
+    times = trace.time.reshape(-1, trace.time.shape[-1])[0]
+    zero = jnp.zeros((), trace.pc_error.dtype)
+    blocks = {q: split_blocks(getattr(trace, q), counts) for q in TAIL_QUANTITIES}
+    means, tails = [], []
+    for b, sc in enumerate(scs):
+        cols = tail_columns(sc)
+        row_m, row_t = [zero] * (RMS_COLUMN + 1), [zero] * (RMS_COLUMN + 1)
+        for i, q in enumerate(TAIL_QUANTITIES):
+            if i in cols:
+                x = blocks[q][b][:, -1]
+                row_m[i], row_t[i] = jnp.mean(x), tail_ratio(x, cfg.cvar)
+        if sc.name == name:
+            r = window_rms(blocks[quantity][b], times, cfg.rms_window)
+            row_m[RMS_COLUMN], row_t[RMS_COLUMN] = jnp.mean(r), tail_ratio(r, cfg.cvar)
+        means.append(jnp.stack(row_m))
+        tails.append(jnp.stack(row_t))
+    return jnp.stack(means), jnp.stack(tails)
+
+
+def tail_mask(scenario: Scenarios, cfg: LossConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Static masks over `tail_parts`' entries: (held means, held tail terms). Every
+    entry a block has is a held mean; every one but the target's two is a held tail."""
+    scs = scenario if isinstance(scenario, tuple) else (scenario,)
+    name, quantity = parse_tail_target(cfg.tail_target)
+    has = np.zeros((len(scs), RMS_COLUMN + 1), bool)
+    for b, sc in enumerate(scs):
+        has[b, list(tail_columns(sc))] = True
+        has[b, RMS_COLUMN] = sc.name == name
+    held_tail = has.copy()
+    for b, sc in enumerate(scs):
+        if sc.name == name:
+            held_tail[b, TAIL_QUANTITIES.index(quantity)] = held_tail[b, RMS_COLUMN] = False
+    return has, held_tail
+
+
+def tail_ratio_loss(
+    trace: Trace, scenario: Scenarios, cfg: LossConfig, limits: Limits
+) -> tuple[Array, dict[str, Array]]:
+    """The ``tail-ratio`` objective (docs/TUNING.md): for the block and quantity of
+    ``cfg.tail_target``, `tail_ratio` of the final values plus ``w_rms`` × that of
+    the trials' RMS over the last ``rms_window`` s; plus ``w_hold`` × the squared
+    hinges relu(mean / its reference − 1)² of every mean (`tail_parts`) and
+    relu(tail − its reference − ``hold_slack``)² of every other tail term, the
+    references `Limits.mean` / `Limits.tail`; plus the peak penalties of
+    `batch_loss`. A block without the target scenario has only the holds.
+    ``aux``: ``error`` the target's term, ``tail`` its final `tail_ratio`,
+    ``penalty``, ``force_peak``, ``qdot_peak``, ``means`` and ``tails``."""
+    scs, counts = _scenarios_and_counts(trace, scenario, cfg)
+    name, quantity = parse_tail_target(cfg.tail_target)
+    means, tails = tail_parts(trace, scenario, cfg)
+    shape = means.shape
+    ref_m, ref_t = jnp.broadcast_to(limits.mean, shape), jnp.broadcast_to(limits.tail, shape)
+    has, held_tail = tail_mask(scenario, cfg)
+    hinge = jax.nn.relu
+    hold = jnp.sum(jnp.where(has, hinge(means / jnp.where(has, ref_m, 1.0) - 1.0) ** 2, 0.0))
+    over = tails - jnp.where(held_tail, ref_t, 0.0) - cfg.hold_slack
+    hold = hold + jnp.sum(jnp.where(held_tail, hinge(over) ** 2, 0.0))
+    err, tail = jnp.zeros((), means.dtype), jnp.zeros((), means.dtype)
+    for b, sc in enumerate(scs):
+        if sc.name == name:
+            tail = tails[b, TAIL_QUANTITIES.index(quantity)]
+            err = tail + cfg.w_rms * tails[b, RMS_COLUMN]
+    penalty, f_mean, qd_mean = _peak_penalties(trace, counts, cfg, limits)
+    penalty = penalty + cfg.w_hold * hold
+    aux = dict(
+        error=err,
+        tail=tail,
+        force_peak=f_mean,
+        qdot_peak=qd_mean,
+        penalty=penalty,
+        means=means,
+        tails=tails,
+    )
+    return err + penalty, aux
 
 
 @dataclasses.dataclass(frozen=True)
@@ -200,7 +411,7 @@ def traces(
     )
     if isinstance(scenario, tuple):
         n = jax.tree_util.tree_leaves(trials)[0].shape[0]
-        return jax.vmap(fn)(trials, mixed_data(scenario, n))
+        return jax.vmap(fn)(trials, mixed_data(scenario, n, problem.loss.blocks))
     return jax.vmap(lambda tr: fn(tr, scenario))(trials)
 
 

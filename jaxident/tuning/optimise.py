@@ -27,11 +27,17 @@ from jaxident.trials import reachable_trials, sample_trials
 from jaxident.tuning import checkpoint
 from jaxident.tuning.checkpoint import LEGACY_DEFAULTS, LEGACY_LOSS_DEFAULTS, to_jax, to_numpy
 from jaxident.tuning.loss import (
+    OBJECTIVES,
     PENALTIES,
+    TAIL_QUANTITIES,
     Limits,
     LossConfig,
     Problem,
+    block_counts,
     loss_fn,
+    parse_tail_target,
+    tail_columns,
+    tail_mask,
     value_and_grad,
 )
 from jaxident.tuning.params import DEFAULT_FREE, reference_names, to_unconstrained
@@ -74,6 +80,7 @@ class TuneConfig:
     robot: str | None = None  # robot MJCF of the mjx plant (None: the packaged robot)
     rod_site: str | None = None
     surface_site: str | None = None
+    average_from: int | None = None  # report the mean of the parameters from this step on
 
     def robot_args(self) -> tuple:
         """(robot, rod_site, surface_site) for `plants.factory.make_plant`."""
@@ -117,13 +124,63 @@ class TuneConfig:
                 f"--free {','.join(ref)}: reference-motion parameters need one --scenario, not "
                 "'all' (the three experiments command different motions)"
             )
-        if isinstance(sc, tuple):
-            for what, n in (("--batch", self.batch), ("--val-trials", self.val_trials)):
-                if n % len(sc):
-                    raise ValueError(
-                        f"{what} {n} with --scenario all: use a multiple of {len(sc)} "
-                        f"(equal blocks of the {len(sc)} scenarios)"
-                    )
+        self._check_objective(sc)
+        scs = sc if isinstance(sc, tuple) else (sc,)
+        if self.loss.blocks and len(scs) == 1:
+            raise ValueError("--block-weights needs --scenario all (one block per scenario)")
+        w = self.loss.blocks
+        if w and (len(w) != len(scs) or min(w) < 1):
+            raise ValueError(
+                f"--block-weights {','.join(map(str, w))}: give {len(scs)} positive integers, "
+                f"one per scenario ({', '.join(s.name for s in scs)})"
+            )
+        m = sum(w) if w else len(scs)
+        k = len(scs)
+        how = (
+            f"the {k} scenarios' blocks in the ratio {':'.join(map(str, w))}"
+            if w
+            else f"equal blocks of the {k} scenarios"
+        )
+        for what, n in (("--batch", self.batch), ("--val-trials", self.val_trials)):
+            if n % m:
+                raise ValueError(
+                    f"{what} {n} with --scenario {self.scenario}: use a multiple of {m} ({how})"
+                )
+        if self.average_from is not None and not 1 <= self.average_from <= self.steps:
+            raise ValueError(
+                f"--average-from {self.average_from}: give a step in 1..--steps ({self.steps}), "
+                "the first whose parameters enter the mean"
+            )
+
+    def _check_objective(self, sc) -> None:
+        L = self.loss
+        if L.objective not in OBJECTIVES:
+            raise ValueError(
+                f"unknown --objective {L.objective!r}; choose one of {', '.join(OBJECTIVES)}"
+            )
+        if L.objective != "tail-ratio":
+            return
+        name, quantity = parse_tail_target(L.tail_target)
+        scs = sc if isinstance(sc, tuple) else (sc,)
+        target = [s for s in scs if s.name == name]
+        if not target:
+            raise ValueError(
+                f"--tail-target {L.tail_target}: the run tunes on "
+                f"{', '.join(s.name for s in scs)}; name one of them"
+            )
+        if TAIL_QUANTITIES.index(quantity) not in tail_columns(target[0]):
+            raise ValueError(
+                f"--tail-target {L.tail_target}: the {name} experiment does not estimate "
+                f"{quantity}; name a quantity it estimates"
+            )
+        weights = (("--w-rms", L.w_rms), ("--w-hold", L.w_hold), ("--hold-slack", L.hold_slack))
+        for what, v in weights:
+            if not v >= 0.0:
+                raise ValueError(f"{what} {v}: give a value >= 0")
+        if not 0.0 < L.rms_window <= self.horizon:
+            raise ValueError(
+                f"--rms-window {L.rms_window}: give seconds in (0, --horizon {self.horizon:g}]"
+            )
 
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
@@ -134,14 +191,16 @@ class TuneConfig:
     def from_json(d: dict) -> TuneConfig:
         d = dict(d)
         d["free"] = tuple(d["free"])
-        d["loss"] = LossConfig(**{**LEGACY_LOSS_DEFAULTS, **d["loss"]})
+        loss = {**LEGACY_LOSS_DEFAULTS, **d["loss"]}
+        loss["blocks"] = tuple(loss.get("blocks", ()))
+        d["loss"] = LossConfig(**loss)
         return TuneConfig(**{**LEGACY_DEFAULTS, **d})
 
 
-def _json_finite(v):
+def json_finite(v):
     """``v`` (None, a number or a list of them) with non-finite numbers as None."""
     if isinstance(v, list):
-        return [_json_finite(x) for x in v]
+        return [json_finite(x) for x in v]
     return v if v is None or math.isfinite(v) else None
 
 
@@ -200,15 +259,20 @@ def trials_for(
     With ``plant``, draws it cannot run are replaced by the following ones
     (`jaxident.trials.reachable_trials`, counted on stderr): a batch
     gradient never sees an unreachable grasp. For ``--scenario all``: ``n / 3``
-    trials per scenario, the same draws under each scenario's estimate flags,
-    in equal consecutive blocks (`tuning.loss.mixed_data`).
+    trials per scenario (or in the ratio ``cfg.loss.blocks``), the first draws
+    of ``seed`` under each scenario's estimate flags, in consecutive blocks
+    (`tuning.loss.mixed_data`).
     """
     scs = cfg.scenarios()
     if len(scs) > 1:
-        if n % len(scs):
-            raise ValueError(f"{n} trials do not split into {len(scs)} equal scenario blocks")
-        one = lambda s: dataclasses.replace(cfg, scenario=s.name)
-        blocks = [trials_for(one(s), ranges, seed, n // len(scs), start, plant) for s in scs]
+        counts = block_counts(n, len(scs), cfg.loss.blocks)
+        one = lambda s: dataclasses.replace(
+            cfg, scenario=s.name, loss=dataclasses.replace(cfg.loss, blocks=())
+        )
+        blocks = [
+            trials_for(one(s), ranges, seed, c, start, plant)
+            for s, c in zip(scs, counts, strict=True)
+        ]
         return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *blocks)
     sc = scs[0]
 
@@ -246,6 +310,39 @@ class TuneResult:
     nonfinite_skipped: int
     limits: Limits
     stopped_early: bool
+    # the mean of the parameters after steps ``average_from`` … (None: not averaged)
+    avg_u: dict | None = None
+
+
+def initial_limits(
+    cfg: TuneConfig, eval_fn: Callable, u0: dict, fixed: Gains, val: TrialParams, scenario
+) -> Limits:
+    """The penalty thresholds of a new run, on the validation trials ``val``.
+
+    Objective ``error``: the peaks' limits are ``force_ratio`` / ``qdot_ratio`` ×
+    the paper's gains' mean peaks (the allowance is relative to the paper,
+    wherever the run starts). ``tail-ratio``: they are relative to the start
+    gains ``fixed`` instead, whose means and tail terms are also the references
+    of the holds (inf where a block has no such value: `tuning.loss.tail_mask`).
+    """
+    L = cfg.loss
+    big = jnp.asarray(jnp.inf, fixed.alpha.dtype)
+    off = Limits(big, big)
+    if L.objective == "tail-ratio":
+        _, aux0 = eval_fn(u0, fixed, val, off)
+        has, held_tail = tail_mask(scenario, L)
+        mean = np.where(has, np.asarray(aux0["means"]), np.inf)
+        tail = np.where(held_tail, np.asarray(aux0["tails"]), np.inf)
+    else:
+        paper = paper_gains()
+        _, aux0 = eval_fn(to_unconstrained(paper, cfg.free, scenario), paper, val, off)
+        mean = tail = np.inf
+    return Limits(
+        jnp.asarray(L.force_limit or L.force_ratio * np.asarray(aux0["force_peak"]), big.dtype),
+        jnp.asarray(L.qdot_limit or L.qdot_ratio * np.asarray(aux0["qdot_peak"]), big.dtype),
+        jnp.asarray(mean, big.dtype),
+        jnp.asarray(tail, big.dtype),
+    )
 
 
 def tune(
@@ -302,18 +399,8 @@ def tune(
 
     if state is None:
         u0 = to_unconstrained(fixed, cfg.free, scenario)
-        # Penalty thresholds from the paper's gains and the scenario's own
-        # reference motion on the validation trials (the allowance is
-        # relative to the paper, wherever the run starts).
-        big = jnp.asarray(jnp.inf, fixed.alpha.dtype)
-        paper = paper_gains()
-        u_paper = to_unconstrained(paper, cfg.free, scenario)
-        _, aux0 = eval_fn(u_paper, paper, val, Limits(big, big))
-        L = cfg.loss
-        limits = Limits(
-            jnp.asarray(L.force_limit or L.force_ratio * np.asarray(aux0["force_peak"]), big.dtype),
-            jnp.asarray(L.qdot_limit or L.qdot_ratio * np.asarray(aux0["qdot_peak"]), big.dtype),
-        )
+        # Penalty thresholds and references on the validation trials.
+        limits = initial_limits(cfg, eval_fn, u0, fixed, val, scenario)
         val0, _ = eval_fn(u0, fixed, val, limits)
         state = dict(
             step=0,
@@ -326,6 +413,8 @@ def tune(
             bad_vals=0,
             history=[dict(step=-1, loss=None, val=float(val0))],
             stopped_early=False,
+            avg_u={},
+            avg_n=0,
         )
         if log:
             log(f"step    0/{cfg.steps}  val {float(val0):.5f} (starting gains)")
@@ -364,9 +453,13 @@ def tune(
             msg += f"  non-finite skipped {skipped}"
         msg += f"  {time.perf_counter() - t0:.1f} s"
         rec["nonfinite_skipped"] = skipped
-        state["history"].append({k2: _json_finite(v2) for k2, v2 in rec.items()})
+        state["history"].append({k2: json_finite(v2) for k2, v2 in rec.items()})
         state["step"] = k + 1
         state["u"], state["opt_state"] = to_numpy(u), to_numpy(opt_state)
+        if cfg.average_from is not None and k + 1 >= cfg.average_from:
+            sums = state["avg_u"] or {n: np.zeros_like(v) for n, v in state["u"].items()}
+            state["avg_u"] = {n: sums[n] + state["u"][n] for n in sums}
+            state["avg_n"] += 1
         if out is not None:
             checkpoint.save_state(out, state)
         if log:
@@ -374,9 +467,11 @@ def tune(
         if stop_after is not None and state["step"] >= stop_after:
             break
 
+    n_avg = state.get("avg_n", 0)
     return TuneResult(
         u=state["u"],
         best_u=state["best_u"],
+        avg_u={n: v / n_avg for n, v in state["avg_u"].items()} if n_avg else None,
         fixed=fixed,
         history=state["history"],
         nonfinite_skipped=nonfinite_count(opt_state),

@@ -23,7 +23,13 @@ from jaxident.rollout import Horizon
 from jaxident.scenarios import Scenario
 from jaxident.tuning.checkpoint import to_jax, to_numpy
 from jaxident.tuning.loss import Problem, batch_loss, traces
-from jaxident.tuning.optimise import TEST_SEED_OFFSET, TuneConfig, TuneResult, trials_for
+from jaxident.tuning.optimise import (
+    TEST_SEED_OFFSET,
+    TuneConfig,
+    TuneResult,
+    json_finite,
+    trials_for,
+)
 from jaxident.tuning.params import GAINS, REFERENCE, from_unconstrained, reference_values
 from jaxident.types import Gains, Trace, TrialParams, paper_gains
 
@@ -103,18 +109,20 @@ def write_report(
     out: Path, cfg: TuneConfig, plant: Any, ranges: Any, res: TuneResult, log=print
 ) -> dict:
     """Evaluate paper and tuned gains on training and held-out trials; write tuned.json
-    and the two figures. The tuned gains are those of the best validation loss."""
+    and the two figures. The tuned gains are those of the best validation loss, or
+    with ``--average-from`` the mean of the parameters from that step on."""
     out = Path(out)
     scenarios = cfg.scenarios()
     fixed = res.fixed
     paper = paper_gains()
-    tuned = from_unconstrained(to_jax(res.best_u), fixed)
+    tuned_u = res.best_u if res.avg_u is None else res.avg_u
+    tuned = from_unconstrained(to_jax(tuned_u), fixed)
     compared = [("paper", paper), ("tuned", tuned)]
     if cfg.start_gains:
         compared.insert(1, ("start", gains_from_json(cfg.start_gains)))
     # A run that tunes the reference motion (one scenario) compares the
     # tuned motion too; the paper's and the start's are the scenario's own.
-    tuned_ref = {k: v for k, v in res.best_u.items() if k in REFERENCE}
+    tuned_ref = {k: v for k, v in tuned_u.items() if k in REFERENCE}
 
     def motion(name: str, sc: Scenario) -> Scenario:
         if name != "tuned" or not tuned_ref:
@@ -169,8 +177,10 @@ def write_report(
         heldout_force_peak=ho_force,
         config=cfg.to_json(),
         limits={
-            "force": np.asarray(limits.force).tolist(),
-            "qdot": np.asarray(limits.qdot).tolist(),
+            name: json_finite(np.asarray(v, np.float64).tolist())
+            for name, v in limits._asdict().items()
+            # the holds' references (null: not held) only where they exist
+            if name in ("force", "qdot") or cfg.loss.objective == "tail-ratio"
         },
         steps_done=len([h for h in res.history if h["step"] >= 0]),
         stopped_early=res.stopped_early,
