@@ -6,7 +6,10 @@
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
-#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second)
+#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second;
+#                                    # GAINS=FILE: another gains file, e.g. a preset-schema file naming its loop)
+#   bash benchmarks/gpu.sh tailtune  # the preset's next version by --objective tail-ratio (docs/STUDIES.md §1.8):
+#                                    # ~25 min on an H200, so resumable: rerun with the results directory kept
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width; CASES=study3 or mjx: one case
 #   bash benchmarks/gpu.sh heldout   # the shipped preset's held-out table on the MJX plant
@@ -21,7 +24,7 @@
 # (paper, robust or paper-in-rotation) instead of the default (docs/STUDIES.md §1.5, the
 # simultaneous tails).
 set -euo pipefail
-step=${1:?step: soak, soak2, maxforce, soakp, limits, speed, heldout, sensors or coverage}
+step=${1:?step: soak, soak2, maxforce, soakp, tailtune, limits, speed, heldout, sensors or coverage}
 out=${OUT:-results}/gpu-$step
 mkdir -p "$out"
 if ! python3 -c "import mujoco.mjx" 2>/dev/null; then
@@ -49,8 +52,17 @@ case $step in
       --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "${SEED:-424242}" \
-      --gains tuned --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
+      --gains "${GAINS:-tuned}" --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       ${OBS:+--observation "$OBS"} --out "$out/preset${SEED:-424242}${OBS:+-$OBS}" 2>&1 | tee "$out/soakp${OBS:+-$OBS}.log" ;;
+  tailtune)
+    # Each step checkpoints, so a call cut off by its time limit loses at most one step.
+    run="$out/run"
+    resume=()
+    [ -f "$run/checkpoint.npz" ] && resume=(--resume)
+    python3 -m jaxident.cli tune --plant analytic --scenario all --start-gains tuned \
+      --objective tail-ratio --block-weights 1,4,1 --batch 1536 --val-trials 6144 --val-every 30 \
+      --cvar 0.02 --force-ratio 1.1 --lr 0.1 --steps 30 --average-from 21 --seed 13 \
+      --free gamma_t,gamma_k,alpha_tau,beta_tau,Q,R --out "$run" "${resume[@]}" 2>&1 | tee -a "$out/tailtune.log" ;;
   limits)
     for gains in paper tuned; do
       python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
