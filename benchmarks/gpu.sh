@@ -7,7 +7,7 @@
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second;
-#                                    # GAINS=FILE: another gains file, e.g. a preset-schema file naming its loop)
+#                                    # GAINS=FILE [LOOP=L]: another gains file and its loop)
 #   bash benchmarks/gpu.sh tailtune  # the preset's next version by --objective tail-ratio (docs/STUDIES.md §1.8):
 #                                    # ~25 min on an H200, so resumable: rerun with the results directory kept
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
@@ -52,7 +52,7 @@ case $step in
       --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
     python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "${SEED:-424242}" \
-      --gains "${GAINS:-tuned}" --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
+      --gains "${GAINS:-tuned}" ${LOOP:+--loop "$LOOP"} --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       ${OBS:+--observation "$OBS"} --out "$out/preset${SEED:-424242}${OBS:+-$OBS}" 2>&1 | tee "$out/soakp${OBS:+-$OBS}.log" ;;
   tailtune)
     # Each step checkpoints, so a call cut off by its time limit loses at most one step.
