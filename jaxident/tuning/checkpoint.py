@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxident.tuning.loss import Limits
+from jaxident.tuning.loss import Limits, LossConfig
 from jaxident.types import Gains
 
 CONFIG_FILE = "config.json"
@@ -110,19 +110,16 @@ LEGACY_DEFAULTS = {
     "limit_stop": None,
     "average_from": None,
 }
-# Loss settings a run recorded before they existed had, implicitly (the
-# tail-ratio settings are unused by the ``error`` objective: their defaults).
+# Loss settings a run recorded before they existed had, implicitly: the
+# ``error`` objective, whose run leaves the tail-ratio settings at their
+# defaults (as JSON: ``blocks`` a list).
+_TAIL_RATIO_SETTINGS = ("blocks", "tail_target", "w_rms", "rms_window", "w_hold", "hold_slack")
 LEGACY_LOSS_DEFAULTS = {
     "penalties": "batch",
     "w_cvar": 0.0,
     "cvar": 0.05,
     "objective": "error",
-    "blocks": [],
-    "tail_target": "rotational:theta_k",
-    "w_rms": 0.5,
-    "rms_window": 10.0,
-    "w_hold": 10.0,
-    "hold_slack": 0.05,
+    **json.loads(json.dumps({k: getattr(LossConfig(), k) for k in _TAIL_RATIO_SETTINGS})),
 }
 
 
