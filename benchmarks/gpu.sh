@@ -55,7 +55,11 @@ case $step in
       --gains "${GAINS:-tuned}" ${LOOP:+--loop "$LOOP"} --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
       ${OBS:+--observation "$OBS"} --out "$out/preset${SEED:-424242}${OBS:+-$OBS}" 2>&1 | tee "$out/soakp${OBS:+-$OBS}.log" ;;
   tailtune)
-    # Each step checkpoints, so a call cut off by its time limit loses at most one step.
+    # Each step checkpoints, so a call cut off by its time limit loses at most one step;
+    # the compilation cache lives beside the run, so a resumed call keeping the results
+    # directory skips most of the compilation (64 s first step against 148 s cold, H200).
+    # Three calls of 565 s ran the 30 steps; the report after the last needs a fourth.
+    export JAXIDENT_CACHE_DIR=${JAXIDENT_CACHE_DIR:-$out/jcache}
     run="$out/run"
     resume=()
     [ -f "$run/checkpoint.npz" ] && resume=(--resume)
