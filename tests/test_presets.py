@@ -143,6 +143,31 @@ def test_a_preset_runs_with_its_own_loop_unless_told_otherwise(tmp_path):
     assert args.loop is None  # resolved when the command runs, recorded in summary.json
 
 
+def test_heldout_runs_a_tuned_json_with_the_loop_it_is_given(tmp_path, monkeypatch):
+    """A tuned.json names no loop: heldout runs it with --loop, else the default."""
+    plain = tmp_path / "tuned.json"
+    plain.write_text(json.dumps({"tuned": {"gamma_t": 7.0}}))
+    seen = []
+
+    def fake_evaluate(plants, gains, out, settings, loops):
+        seen.append((float(gains["tuned"].gamma_t), loops))
+        return {}
+
+    monkeypatch.setattr(study, "evaluate", fake_evaluate)
+    monkeypatch.setattr(study, "print_bars", lambda result, error: None)
+    base = ["heldout", "--gains", str(plain), "--out", str(tmp_path / "h")]
+    assert study.main([*base, "--loop", "tracking"]) == 0
+    assert study.main(base) == 0
+    assert study.main(["heldout", "--out", str(tmp_path / "p")]) == 0  # the preset
+    assert seen == [
+        (7.0, {"tuned": "tracking"}),
+        (7.0, {"tuned": DEFAULT_LOOP}),
+        (float(gains_io.load_gains("tuned").gamma_t), {"tuned": study.PRESET_LOOP}),
+    ]
+    with pytest.raises(SystemExit):
+        study.main([*base, "--loop", "fast"])
+
+
 def test_unknown_preset_lists_the_valid_names():
     with pytest.raises(ValueError, match="choose one of paper, tuned"):
         gains_io.load_preset("tunde")

@@ -1,6 +1,6 @@
 """The shipped gain preset (``--gains tuned``): its held-out table, and the command that remakes it.
 
-    python -m jaxident.studies.preset heldout --plant analytic --out results/heldout
+    python -m jaxident.studies.preset heldout --plants analytic --out results/heldout
     python -m jaxident.studies.preset make --out results/preset   # retune, evaluate, write
 
 ``heldout`` runs the paper's gains and the preset on the same held-out trials
@@ -11,7 +11,9 @@ docs/TUNING.md) and ``heldout.png`` (θ against time, mean and 5–95 % band).
 Each row has, per scenario, the mean at `HELDOUT` ``report_at_s`` of every
 error the scenario estimates, the mean over trials of the peak ‖f‖, the
 number of finite trials, and the same means in a low- and a high-friction bin
-(`friction_bin`). `bars` checks the issue's bars (`BARS`).
+(`friction_bin`). `bars` checks the issue's bars (`BARS`). ``--gains`` compares
+another preset or a tuned.json instead, run with ``--loop`` (default: the loop
+its preset names; a tuned.json names none, so give the one it was tuned with).
 
 ``make`` runs ``jaxident tune`` in the stages of `TUNE_STAGES` into
 ``DIR/tune1``, ``DIR/tune2`` (resumable: rerun the same command), then
@@ -47,7 +49,7 @@ from jaxident.plants.factory import (
 )
 from jaxident.report import report_index
 from jaxident.rollout import Horizon
-from jaxident.scenarios import DEFAULT_LOOP
+from jaxident.scenarios import DEFAULT_LOOP, LOOPS
 from jaxident.stats import estimated
 from jaxident.trials import checked_trials
 from jaxident.types import Gains, paper_gains
@@ -390,6 +392,14 @@ def main(argv=None) -> int:
     h = sub.add_parser("heldout", help="the held-out table of paper gains against a preset")
     h.add_argument("--gains", default="tuned", help="the preset or tuned.json to compare")
     h.add_argument(
+        "--loop",
+        choices=list(LOOPS),
+        default=None,
+        help="the loop to run those gains with (default: the one their preset names, else "
+        f"'{DEFAULT_LOOP}'; a tuned.json names none: give the loop it was tuned with, its "
+        "config's 'loop')",
+    )
+    h.add_argument(
         "--initial-errors",
         default=",".join(f"{e:g}" for e in HELDOUT["initial_errors"]),
         help="comma-separated initial errors [rad] (default: all of HELDOUT, the bar's first)",
@@ -407,7 +417,7 @@ def main(argv=None) -> int:
         make(args.out, plants)
         return 0
     other = gains_io.load_gains(args.gains)
-    loops = {"tuned": gains_io.loop_for(args.gains)}
+    loops = {"tuned": args.loop or gains_io.loop_for(args.gains)}
     errors = tuple(float(e) for e in args.initial_errors.split(","))
     settings = {**HELDOUT, "initial_errors": errors}
     result = evaluate(plants, {"paper": paper_gains(), "tuned": other}, args.out, settings, loops)
