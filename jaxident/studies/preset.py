@@ -1,4 +1,4 @@
-"""The shipped gain preset (``--gains tuned``): its held-out table, and the command that remakes it.
+"""The shipped gain preset (``--gains tuned``): its held-out table, and the recipe that made it.
 
     python -m jaxident.studies.preset heldout --plants analytic --out results/heldout
     python -m jaxident.studies.preset make --out results/preset   # retune, evaluate, write
