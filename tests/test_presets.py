@@ -211,3 +211,46 @@ def test_the_preset_reproduces_its_heldout_table_and_meets_the_bars():
     assert not now_met, f"now met, remove from KNOWN_MISSES: {now_met}"
     if misses:
         pytest.xfail(f"bars still missed (issue open, docs/TUNING.md): {misses}")
+
+
+def test_make_chains_a_versions_stages_from_its_start_and_records_where_each_ran(
+    tmp_path, monkeypatch
+):
+    """Stage 1 starts from the version's start preset, stage 2 from stage 1's
+    tuned.json; a finished stage is not rerun and keeps its record."""
+    start = tmp_path / "old.json"
+    start.write_text(json.dumps(_data()))
+    v = study.Version("tuned-x", "tuned-old", (["--seed", "3"], ["--seed", "4"]), "abc")
+    monkeypatch.setattr(study, "VERSIONS", (*study.VERSIONS, v))
+    monkeypatch.setattr(presets, "path", {"tuned-old": start}.__getitem__)
+    ran = []
+
+    def fake_run(cmd, **kw):
+        if cmd[:3] == ["git", "rev-parse", "--short"]:
+            return type("R", (), {"returncode": 0, "stdout": "c0ffee\n"})()
+        if cmd[0] == "git":
+            return type("R", (), {"returncode": 0, "stdout": ""})()
+        ran.append(cmd)
+        out = Path(cmd[cmd.index("--out") + 1])
+        out.mkdir(parents=True)
+        (out / "tuned.json").write_text(json.dumps({"tuned": {"gamma_t": float(len(ran))}}))
+        return type("R", (), {"returncode": 0})()
+
+    monkeypatch.setattr(study.subprocess, "run", fake_run)
+    monkeypatch.setattr(study, "evaluate", lambda plants, gains, out, loops: {"table": {}})
+    monkeypatch.setattr(study, "print_bars", lambda result, error: None)
+    made = study.make(tmp_path / "m", ["analytic"], "tuned-x")
+    starts = [c[c.index("--start-gains") + 1] for c in ran]
+    assert starts == [str(presets.path("tuned-old")), str(tmp_path / "m" / "tune1" / "tuned.json")]
+    assert made["made_by"]["tune"] == [
+        "jaxident tune --seed 3 --start-gains tuned-old",
+        "jaxident tune --seed 4 --start-gains '<stage 1>/tuned.json'",
+    ]
+    assert made["made_by"]["version"] == "tuned-x" and made["made_by"]["start"] == "tuned-old"
+    assert [s["commit"] for s in made["made_by"]["stages"]] == ["c0ffee", "c0ffee"]
+    assert made["gains"]["gamma_t"] == 2.0  # the last stage's
+    # Rerun: both stages are done and keep their records; nothing is tuned again.
+    again = study.make(tmp_path / "m", ["analytic"], "tuned-x")
+    assert len(ran) == 2 and again["made_by"]["stages"] == made["made_by"]["stages"]
+    with pytest.raises(ValueError, match="versions: tuned-2026-12-18"):
+        study.version("tuned-y")

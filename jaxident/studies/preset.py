@@ -1,7 +1,7 @@
 """The shipped gain preset (``--gains tuned``): its held-out table, and the recipe that made it.
 
     python -m jaxident.studies.preset heldout --plants analytic --out results/heldout
-    python -m jaxident.studies.preset make --out results/preset   # retune, evaluate, write
+    python -m jaxident.studies.preset make --out results/preset   # tune, evaluate, write
 
 ``heldout`` runs the paper's gains and the preset on the same held-out trials
 (`HELDOUT`: a seed no tuning run draws from, 200 trials per scenario,
@@ -15,12 +15,14 @@ number of finite trials, and the same means in a low- and a high-friction bin
 another preset or a tuned.json instead, run with ``--loop`` (default: the loop
 its preset names; a tuned.json names none, so give the one it was tuned with).
 
-``make`` runs ``jaxident tune`` in the stages of `TUNE_STAGES` into
-``DIR/tune1``, ``DIR/tune2`` (resumable: rerun the same command), then
-``heldout`` on the analytic plant (add
-``--plants analytic,mjx`` for the robot's rows), and writes ``DIR/preset.json``
-in the schema of `jaxident.gains_io.check_preset`; copy it to
-``jaxident/presets/tuned.json`` to ship it.
+``make`` is the recipe of a version of the preset (`VERSIONS`, default the
+newest; ``--version NAME`` for another): it runs ``jaxident tune`` in that
+version's stages into ``DIR/tune1``, ``DIR/tune2``, … (resumable: rerun the
+same command), the first from the version's start preset, then ``heldout`` on
+the analytic plant (add ``--plants analytic,mjx`` for the robot's rows), and
+writes ``DIR/preset.json`` in the schema of `jaxident.gains_io.check_preset`;
+copy it to ``jaxident/presets/tuned.json`` to ship it (the version it
+replaces is kept under its own name, `jaxident.presets.FILES`).
 """
 
 from __future__ import annotations
@@ -33,12 +35,13 @@ import shlex
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import jax
 import numpy as np
 
-from jaxident import gains_io, runner
+from jaxident import gains_io, presets, runner
 from jaxident.gains_io import PRESET_LOOP_KEY, PRESET_SCHEMA, gains_json
 from jaxident.jsonfile import write_json
 from jaxident.plants.factory import (
@@ -55,35 +58,75 @@ from jaxident.trials import checked_trials
 from jaxident.types import Gains, paper_gains
 
 SCENARIOS = ("translational", "rotational", "simultaneous")
-# The tuning behind the preset (`jaxident tune`; docs/TUNING.md), in stages:
-# each later stage starts from the previous stage's tuned.json
-# (``--start-gains``). Stage 1 tunes on a 20 s horizon with the linear time
-# weight; stage 2 refines on the full 30 s with a quadratic weight (late
-# accuracy, the 25 s figure, counts most), less weight on p̂_c, and a force
-# allowance per scenario (with one on the whole batch, the simultaneous
-# scenario's peak force grew to 5× the paper's under the rotational
-# scenario's larger share, docs/TUNING.md). Seeds of
-# stage s (training, validation, its own report): S, S + 1 000 003,
+
+
+@dataclass(frozen=True)
+class Version:
+    """One version of the tuned preset and its recipe: ``jaxident tune`` in
+    ``stages``, each later stage from the previous stage's tuned.json
+    (``--start-gains``), the first from the preset ``start`` (None: the paper's
+    gains), run on the code of ``commit``. A superseded version stays shipped as
+    the preset ``name`` (`jaxident.presets.FILES`)."""
+
+    name: str
+    start: str | None
+    stages: tuple[tuple[str, ...], ...]
+    commit: str
+
+
+# The versions of the preset, oldest first; ``--gains tuned`` is the last.
+#
+# tuned-2026-12-18, two stages on the analytic plant (docs/TUNING.md): stage 1
+# tunes on a 20 s horizon with the linear time weight; stage 2 refines on the
+# full 30 s with a quadratic weight (late accuracy, the 25 s figure, counts
+# most), less weight on p̂_c, and a force allowance per scenario (with one on
+# the whole batch, the simultaneous scenario's peak force grew to 5× the
+# paper's under the rotational scenario's larger share, docs/TUNING.md).
+# Seeds of stage s (training, validation, its own report): S, S + 1 000 003,
 # S + 2 000 006 (`jaxident.tuning.optimise`) with S = 0, 1.
-TUNE_STAGES = (
-    (
-        "--plant analytic --scenario all --physics wide --steps 60 --batch 12 --horizon 20 "
-        "--lr 0.1 --val-every 10 --val-trials 24 --seed 0 --force-ratio 1.15 --penalties batch"
-    ).split(),
-    (
-        "--plant analytic --scenario all --physics wide --steps 30 --batch 12 --horizon 30 "
-        "--lr 0.05 --val-every 10 --val-trials 24 --seed 1 --force-ratio 1.15 --time-power 2 "
-        "--w-pc 1 --penalties scenario"
-    ).split(),
+VERSIONS = (
+    Version(
+        name="tuned-2026-12-18",
+        start=None,
+        stages=(
+            (
+                "--plant analytic --scenario all --physics wide --steps 60 --batch 12 "
+                "--horizon 20 --lr 0.1 --val-every 10 --val-trials 24 --seed 0 "
+                "--force-ratio 1.15 --penalties batch"
+            ).split(),
+            (
+                "--plant analytic --scenario all --physics wide --steps 30 --batch 12 "
+                "--horizon 30 --lr 0.05 --val-every 10 --val-trials 24 --seed 1 "
+                "--force-ratio 1.15 --time-power 2 --w-pc 1 --penalties scenario"
+            ).split(),
+        ),
+        commit="7fa60bb",
+    ),
 )
+# The newest version's stages.
+TUNE_STAGES = VERSIONS[-1].stages
 
 
-def stage_seeds(stages=TUNE_STAGES) -> set[int]:
-    """Every seed the tuning stages draw trials from."""
+def version(name: str | None = None) -> Version:
+    """The version called ``name`` (default: the newest).
+
+    Raises:
+      ValueError: for an unknown name, listing the versions.
+    """
+    if name is None:
+        return VERSIONS[-1]
+    for v in VERSIONS:
+        if v.name == name:
+            return v
+    raise ValueError(f"no preset version {name!r}; versions: {', '.join(v.name for v in VERSIONS)}")
+
+
+def stage_seeds(versions=VERSIONS) -> set[int]:
+    """Every seed the tuning stages of ``versions`` draw trials from."""
     from jaxident.tuning.optimise import TEST_SEED_OFFSET, VAL_SEED_OFFSET
 
     seeds = set()
-    for args in stages:
+    for args in (a for v in versions for a in v.stages):
         s = int(args[args.index("--seed") + 1])
         seeds |= {s, s + VAL_SEED_OFFSET, s + TEST_SEED_OFFSET}
     return seeds
@@ -339,28 +382,67 @@ def _versions() -> dict:
     return out
 
 
-def make(out: Path, plants) -> dict:
-    """Tune in `TUNE_STAGES`, evaluate on `HELDOUT` and write ``out/preset.json``.
+def _git_commit() -> str | None:
+    """The checkout's commit (``+dirty`` with uncommitted changes; None outside git)."""
+    here = Path(__file__).parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True
+        )
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=here,
+            capture_output=True,
+            text=True,
+        )
+    except OSError:
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+
+
+# What `make` records beside each stage it runs (its commit, device, versions, wall
+# time); a stage run by hand (the same command) may carry one too.
+STAGE_RECORD = "made.json"
+
+
+def make(out: Path, plants, name: str | None = None) -> dict:
+    """Make preset version ``name`` (default: the newest, `VERSIONS`): tune in its
+    stages from its start, evaluate on `HELDOUT` and write ``out/preset.json``.
 
     Stage ``i`` runs in ``out/tune<i>`` and resumes there if it was killed
-    (rerun the same command); a stage whose ``tuned.json`` exists is done."""
-    commands, walls, start = [], [], []
-    for i, args in enumerate(TUNE_STAGES, 1):
+    (rerun the same command); a stage whose ``tuned.json`` exists is done, and
+    its `STAGE_RECORD`, if any, says where it ran."""
+    v = version(name)
+    start, start_name = [], []
+    if v.start is not None:
+        start = ["--start-gains", str(presets.path(v.start))]
+        start_name = ["--start-gains", v.start]
+    commands, stages = [], []
+    for i, args in enumerate(v.stages, 1):
         stage = out / f"tune{i}"
         resume = ["--resume"] if (stage / "checkpoint.npz").exists() else []
         t0 = time.perf_counter()
         cmd = [sys.executable, "-m", "jaxident.cli", "tune", *args, *start, "--out", str(stage)]
         if (stage / "tuned.json").exists():  # the stage finished (an earlier call timed it)
             print(f"stage {i}: done ({stage / 'tuned.json'})")
-            walls.append(None)
         elif subprocess.run([*cmd, *resume]).returncode != 0:
             raise SystemExit(f"tuning stage {i} failed: {shlex.join(cmd)}")
         else:
-            walls.append(time.perf_counter() - t0)
-        rel = [*start[:1], f"<stage {i - 1}>/tuned.json"] if start else []
-        commands.append("jaxident tune " + shlex.join(args) + (" " + " ".join(rel) if rel else ""))
+            record = {
+                "commit": _git_commit(),
+                "device": jax.devices()[0].device_kind,
+                "versions": _versions(),
+                "wall_s": time.perf_counter() - t0,
+            }
+            write_json(stage / STAGE_RECORD, record)
+        rec = stage / STAGE_RECORD
+        stages.append(json.loads(rec.read_text()) if rec.exists() else None)
+        commands.append("jaxident tune " + shlex.join([*args, *start_name]))
         start = ["--start-gains", str(stage / "tuned.json")]
-    tuned = gains_io.load_gains(out / f"tune{len(TUNE_STAGES)}" / "tuned.json")
+        start_name = ["--start-gains", f"<stage {i}>/tuned.json"]
+    tuned = gains_io.load_gains(out / f"tune{len(v.stages)}" / "tuned.json")
     gains = {"paper": paper_gains(), "tuned": tuned}
     result = evaluate(plants, gains, out / "heldout", loops={"tuned": PRESET_LOOP})
     preset = {
@@ -371,12 +453,15 @@ def make(out: Path, plants) -> dict:
         "gains": gains_json(tuned),
         PRESET_LOOP_KEY: PRESET_LOOP,
         "made_by": {
-            "command": "python -m jaxident.studies.preset make --out DIR",
+            "command": f"python -m jaxident.studies.preset make --version {v.name} --out DIR",
+            "version": v.name,
+            "start": v.start,
             "tune": commands,
+            "stages": stages,
             "date": datetime.date.today().isoformat(),
             "versions": _versions(),
             "device": jax.devices()[0].device_kind,
-            "tune_wall_s": walls,
+            "heldout_commit": _git_commit(),
         },
         "heldout": result,
     }
@@ -405,6 +490,12 @@ def main(argv=None) -> int:
         help="comma-separated initial errors [rad] (default: all of HELDOUT, the bar's first)",
     )
     m = sub.add_parser("make", help="retune, evaluate and write DIR/preset.json")
+    m.add_argument(
+        "--version",
+        choices=[v.name for v in VERSIONS],
+        default=VERSIONS[-1].name,
+        help="the preset version to make (default: the newest, the one --gains tuned is)",
+    )
     for s in (h, m):
         s.add_argument("--plants", default="analytic", help="comma-separated: analytic,mjx")
         s.add_argument("--out", type=Path, required=True)
@@ -414,7 +505,7 @@ def main(argv=None) -> int:
     enable_compilation_cache()
     plants = args.plants.split(",")
     if args.cmd == "make":
-        make(args.out, plants)
+        make(args.out, plants, args.version)
         return 0
     other = gains_io.load_gains(args.gains)
     loops = {"tuned": args.loop or gains_io.loop_for(args.gains)}
