@@ -11,7 +11,9 @@ from __future__ import annotations
 from pathlib import Path
 
 PAPER = "paper"
-# Name -> file next to this module.
+# Name -> file next to this module: ``tuned`` is the newest version of the
+# preset (`jaxident.studies.preset.VERSIONS`); a version it replaced stays
+# here under its own name (``tuned-<date>``), the start of the next one's recipe.
 FILES = {"tuned": "tuned.json"}
 NAMES = (PAPER, *FILES)
 
