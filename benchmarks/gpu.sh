@@ -6,7 +6,7 @@
 #   bash benchmarks/gpu.sh soak      # issue-17 soak: 8 192 MJX trials × 3 scenarios, seed 424242
 #   bash benchmarks/gpu.sh soak2     # the same at seed 7
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
-#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second;
+#   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second, SEEDS="424242 7" both;
 #                                    # GAINS=FILE [LOOP=L]: another gains file and its loop)
 #   bash benchmarks/gpu.sh tailtune  # the preset's next version by --objective tail-ratio (docs/STUDIES.md §1.8):
 #                                    # ~25 min on an H200, so resumable: rerun with the results directory kept
@@ -51,9 +51,12 @@ case $step in
       --max-force 20 --scenarios "${SCENARIOS:-rotational}" \
       --out "$out/maxforce20" 2>&1 | tee "$out/maxforce.log" ;;
   soakp)
-    python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "${SEED:-424242}" \
-      --gains "${GAINS:-tuned}" ${LOOP:+--loop "$LOOP"} --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
-      ${OBS:+--observation "$OBS"} --out "$out/preset${SEED:-424242}${OBS:+-$OBS}" 2>&1 | tee "$out/soakp${OBS:+-$OBS}.log" ;;
+    # SEEDS="424242 7": both seeds in one call (the second compiles from the first's cache).
+    for seed in ${SEEDS:-${SEED:-424242}}; do
+      python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed "$seed" \
+        --gains "${GAINS:-tuned}" ${LOOP:+--loop "$LOOP"} --scenarios "${SCENARIOS:-rotational,simultaneous,translational}" \
+        ${OBS:+--observation "$OBS"} --out "$out/preset$seed${OBS:+-$OBS}" 2>&1 | tee -a "$out/soakp${OBS:+-$OBS}.log"
+    done ;;
   tailtune)
     # Each step checkpoints, so a call cut off by its time limit loses at most one step;
     # the compilation cache lives beside the run, so a resumed call keeping the results
