@@ -225,9 +225,11 @@ def test_make_chains_a_versions_stages_from_its_start_and_records_where_each_ran
     monkeypatch.setattr(presets, "path", {"tuned-old": start}.__getitem__)
     ran = []
 
+    root = Path(study.__file__).resolve().parents[2]
+
     def fake_run(cmd, **kw):
-        if cmd[:3] == ["git", "rev-parse", "--short"]:
-            return type("R", (), {"returncode": 0, "stdout": "c0ffee\n"})()
+        if cmd[:2] == ["git", "rev-parse"]:
+            return type("R", (), {"returncode": 0, "stdout": f"{root}\nc0ffee\n"})()
         if cmd[0] == "git":
             return type("R", (), {"returncode": 0, "stdout": ""})()
         ran.append(cmd)
@@ -254,3 +256,16 @@ def test_make_chains_a_versions_stages_from_its_start_and_records_where_each_ran
     assert len(ran) == 2 and again["made_by"]["stages"] == made["made_by"]["stages"]
     with pytest.raises(ValueError, match="versions: tuned-2026-12-18"):
         study.version("tuned-y")
+
+
+def test_the_recorded_commit_is_none_outside_the_packages_own_checkout(tmp_path, monkeypatch):
+    """An installed package inside some other git checkout records no commit."""
+    answers = iter([(0, f"{tmp_path}\nabc1234\n"), (128, "")])
+
+    def fake_run(cmd, **kw):
+        code, out = next(answers)
+        return type("R", (), {"returncode": code, "stdout": out})()
+
+    monkeypatch.setattr(study.subprocess, "run", fake_run)
+    assert study._git_commit() is None  # the checkout of something else
+    assert study._git_commit() is None  # not a git checkout at all

@@ -383,23 +383,25 @@ def _versions() -> dict:
 
 
 def _git_commit() -> str | None:
-    """The checkout's commit (``+dirty`` with uncommitted changes; None outside git)."""
-    here = Path(__file__).parent
+    """The commit of the checkout this module runs from (``+dirty`` with uncommitted
+    changes; None where it is not in a git checkout of its own, e.g. an installed wheel)."""
+    here = Path(__file__).resolve()
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=here.parent, capture_output=True, text=True)
+
     try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True
-        )
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=here,
-            capture_output=True,
-            text=True,
-        )
+        head = git("rev-parse", "--show-toplevel", "--short", "HEAD")
+        lines = head.stdout.split()
+        if head.returncode != 0 or len(lines) != 2:
+            return None
+        top, commit = lines
+        if (Path(top) / "jaxident" / "studies" / here.name).resolve() != here:
+            return None  # a checkout of something else that holds the installed package
+        dirty = git("status", "--porcelain", "--untracked-files=no").stdout.strip()
     except OSError:
         return None
-    if head.returncode != 0:
-        return None
-    return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    return commit + ("+dirty" if dirty else "")
 
 
 # What `make` records beside each stage it runs (its commit, device, versions, wall
