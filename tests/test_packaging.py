@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from jaxident import models
+from jaxident import models, presets
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
@@ -52,7 +52,8 @@ def test_wheel_ships_the_model_and_finds_it(tmp_path):
     (wheel,) = (tmp_path / "whl").glob("jaxident-*.whl")
     with zipfile.ZipFile(wheel) as z:
         assert f"jaxident/mjcf/{models.MODEL_FILE}" in z.namelist()
-        assert "jaxident/presets/tuned.json" in z.namelist()
+        for name in presets.FILES.values():  # every version of the preset
+            assert f"jaxident/presets/{name}" in z.namelist()
         z.extractall(tmp_path / "site")
     code = (
         "import jaxident.models as m, pathlib; p = m.model_path(); m.load_model(); "

@@ -89,6 +89,23 @@ def test_the_preset_file_says_how_it_was_made_on_trials_tuning_never_saw():
     assert settings["trials"] >= 200 and settings["physics"] == "wide"
 
 
+def test_every_version_the_newest_replaced_stays_shipped_as_its_recipes_start():
+    """`tuned` is the newest version; each older one loads by its name, and each
+    version's recipe starts from the version before it (the paper's gains first)."""
+    names = [v.name for v in study.VERSIONS]
+    assert [v.start for v in study.VERSIONS] == [None, *names[:-1]]
+    made = _data()["made_by"]
+    assert made["version"] == names[-1] and made["start"] == names[-2]
+    for rec in made["stages"]:  # where the newest's stages ran, as the recipe says
+        assert rec["commit"].startswith(study.VERSIONS[-1].commit)
+    assert set(presets.FILES) == {"tuned", *names[:-1]}
+    for name in names[:-1]:
+        old, data = gains_io.load_preset(name)
+        assert data["heldout"] and not _same(old, gains_io.load_gains("tuned")), name
+    assert study.version() is study.VERSIONS[-1]
+    assert study.version(names[0]) is study.VERSIONS[0]
+
+
 @pytest.mark.parametrize(
     "change, message",
     [

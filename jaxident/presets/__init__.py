@@ -14,7 +14,7 @@ PAPER = "paper"
 # Name -> file next to this module: ``tuned`` is the newest version of the
 # preset (`jaxident.studies.preset.VERSIONS`); a version it replaced stays
 # here under its own name (``tuned-<date>``), the start of the next one's recipe.
-FILES = {"tuned": "tuned.json"}
+FILES = {"tuned": "tuned.json", "tuned-2026-12-18": "tuned-2026-12-18.json"}
 NAMES = (PAPER, *FILES)
 
 

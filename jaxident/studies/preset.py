@@ -102,6 +102,25 @@ VERSIONS = (
         ),
         commit="7fa60bb",
     ),
+    # tuned-2026-12-25, one stage from tuned-2026-12-18 that lowers the tail
+    # of the rotational θ_k (docs/STUDIES.md §1.8, docs/TUNING.md): the log of
+    # the mean of its worst 2 % over its mean, every other mean and tail held
+    # at the start's; 1 536 fresh trials a step (256 translational, 1 024
+    # rotational, 256 simultaneous), α_f and β_f fixed, the gains the mean of
+    # the last 10 steps'. 45 s a step on one H200; far too slow for a CPU.
+    Version(
+        name="tuned-2026-12-25",
+        start="tuned-2026-12-18",
+        stages=(
+            (
+                "--plant analytic --scenario all --objective tail-ratio --block-weights 1,4,1 "
+                "--batch 1536 --val-trials 6144 --val-every 30 --cvar 0.02 --force-ratio 1.1 "
+                "--lr 0.1 --steps 30 --average-from 21 --seed 13 "
+                "--free gamma_t,gamma_k,alpha_tau,beta_tau,Q,R"
+            ).split(),
+        ),
+        commit="57a7624",
+    ),
 )
 # The newest version's stages.
 TUNE_STAGES = VERSIONS[-1].stages
