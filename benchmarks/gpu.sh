@@ -8,7 +8,7 @@
 #   bash benchmarks/gpu.sh maxforce  # --max-force 20, 2 048 rotational trials of seed 424242
 #   bash benchmarks/gpu.sh soakp     # the soak with the shipped preset (its loop), seed 424242 (SEED=7: the second, SEEDS="424242 7" both;
 #                                    # GAINS=FILE [LOOP=L]: another gains file and its loop)
-#   bash benchmarks/gpu.sh tailtune  # the preset's next version by --objective tail-ratio (docs/STUDIES.md §1.8):
+#   bash benchmarks/gpu.sh tailtune  # the preset's version tuned-2026-12-25 by its recipe (docs/STUDIES.md §1.8):
 #                                    # ~25 min on an H200, so resumable: rerun with the results directory kept
 #   bash benchmarks/gpu.sh limits    # rotational soak with --limit-stop 0.05, paper gains and preset
 #   bash benchmarks/gpu.sh speed     # `jaxident study` throughput and memory at the device's width; CASES=study3 or mjx: one case
@@ -58,18 +58,15 @@ case $step in
         ${OBS:+--observation "$OBS"} --out "$out/preset$seed${OBS:+-$OBS}" 2>&1 | tee -a "$out/soakp${OBS:+-$OBS}.log"
     done ;;
   tailtune)
-    # Each step checkpoints, so a call cut off by its time limit loses at most one step;
-    # the compilation cache lives beside the run, so a resumed call keeping the results
-    # directory skips most of the compilation (64 s first step against 148 s cold, H200).
-    # Three calls of 565 s ran the 30 steps; the report after the last needs a fourth.
+    # The preset's version tuned-2026-12-25 by its recipe (jaxident/studies/preset.py
+    # VERSIONS; docs/STUDIES.md §1.8): its one tuning stage from tuned-2026-12-18, then
+    # the analytic held-out table. Each step checkpoints, so a call cut off by its time
+    # limit loses at most one step; the compilation cache lives beside the run, so a
+    # resumed call keeping the results directory compiles less (64 s first step against
+    # 148 s cold, H200). Three calls of 565 s ran the 30 steps; the report needs a fourth.
     export JAXIDENT_CACHE_DIR=${JAXIDENT_CACHE_DIR:-$out/jcache}
-    run="$out/run"
-    resume=()
-    [ -f "$run/checkpoint.npz" ] && resume=(--resume)
-    python3 -m jaxident.cli tune --plant analytic --scenario all --start-gains tuned \
-      --objective tail-ratio --block-weights 1,4,1 --batch 1536 --val-trials 6144 --val-every 30 \
-      --cvar 0.02 --force-ratio 1.1 --lr 0.1 --steps 30 --average-from 21 --seed 13 \
-      --free gamma_t,gamma_k,alpha_tau,beta_tau,Q,R --out "$run" "${resume[@]}" 2>&1 | tee -a "$out/tailtune.log" ;;
+    python3 -m jaxident.studies.preset make --version tuned-2026-12-25 --out "$out/make" \
+      2>&1 | tee -a "$out/tailtune.log" ;;
   limits)
     for gains in paper tuned; do
       python3 -m benchmarks.soak --plant mjx --trials 8192 --chunk 8192 --seed 424242 \
