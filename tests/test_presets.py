@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import json
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -229,14 +230,14 @@ def test_make_chains_a_versions_stages_from_its_start_and_records_where_each_ran
 
     def fake_run(cmd, **kw):
         if cmd[:2] == ["git", "rev-parse"]:
-            return type("R", (), {"returncode": 0, "stdout": f"{root}\nc0ffee\n"})()
+            return subprocess.CompletedProcess(cmd, 0, f"{root}\nc0ffee\n")
         if cmd[0] == "git":
-            return type("R", (), {"returncode": 0, "stdout": ""})()
+            return subprocess.CompletedProcess(cmd, 0, "")
         ran.append(cmd)
         out = Path(cmd[cmd.index("--out") + 1])
         out.mkdir(parents=True)
         (out / "tuned.json").write_text(json.dumps({"tuned": {"gamma_t": float(len(ran))}}))
-        return type("R", (), {"returncode": 0})()
+        return subprocess.CompletedProcess(cmd, 0)
 
     monkeypatch.setattr(study.subprocess, "run", fake_run)
     monkeypatch.setattr(study, "evaluate", lambda plants, gains, out, loops: {"table": {}})
@@ -264,7 +265,7 @@ def test_the_recorded_commit_is_none_outside_the_packages_own_checkout(tmp_path,
 
     def fake_run(cmd, **kw):
         code, out = next(answers)
-        return type("R", (), {"returncode": code, "stdout": out})()
+        return subprocess.CompletedProcess(cmd, code, out)
 
     monkeypatch.setattr(study.subprocess, "run", fake_run)
     assert study._git_commit() is None  # the checkout of something else
