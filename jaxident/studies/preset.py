@@ -491,7 +491,7 @@ def main(argv=None) -> int:
         default=",".join(f"{e:g}" for e in HELDOUT["initial_errors"]),
         help="comma-separated initial errors [rad] (default: all of HELDOUT, the bar's first)",
     )
-    m = sub.add_parser("make", help="retune, evaluate and write DIR/preset.json")
+    m = sub.add_parser("make", help="run a version's recipe: tune, evaluate, write DIR/preset.json")
     m.add_argument(
         "--version",
         choices=[v.name for v in VERSIONS],
